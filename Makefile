@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= results
 
-.PHONY: paper test lint bench clean
+.PHONY: paper test bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -18,10 +18,10 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	touch $@ $(VENV)/.installed
 
 paper: $(VENV)/.installed
-	$(BIN)/segen info
+	$(BIN)/segen paper -o $(OUT)
 
 test: $(VENV)/.installed-test
-	$(BIN)/ruff check src tests benchmarks validation
+	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy src
 	$(BIN)/python -m pytest -q
 

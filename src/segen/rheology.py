@@ -16,10 +16,12 @@ Trewhela, Gray & Ancey (2024) for the bidisperse friction average.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit, vectorize
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
@@ -219,6 +221,44 @@ def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
     return RegularisationConstants(I1, _continuity_A(I1, r))
 
 
+@njit(cache=True)
+def friction_scalar(I: float, I1: float, A: float, alpha: float, mu1: float, mu2: float,
+                    I0: float, mu_inf: float) -> float:
+    """mu(I) of eq. ``muIreg`` for one I (compiled; used by :func:`friction` and the model).
+
+    ``ln A - ln I``, not ``ln(A / I)``: A / I overflows for subnormal I.
+    """
+    if I <= I1:
+        if I <= 0.0:
+            return 0.0
+        return math.sqrt(alpha / (math.log(A) - math.log(I)))
+    return (mu1 * I0 + mu2 * I + mu_inf * I * I) / (I + I0)
+
+
+@njit(cache=True)
+def friction_derivative_scalar(I: float, I1: float, A: float, alpha: float, mu1: float,
+                               mu2: float, I0: float, mu_inf: float) -> float:
+    """d mu / dI for one I (compiled): ``mu^3 / (2 alpha I)`` below I1, analytic above."""
+    if I <= I1:
+        if I <= 0.0:
+            return math.inf
+        m = math.sqrt(alpha / (math.log(A) - math.log(I)))
+        return m * m * m / (2.0 * alpha * I)
+    return ((mu2 - mu1) * I0 + mu_inf * I * (I + 2.0 * I0)) / ((I + I0) * (I + I0))
+
+
+_SIG = ["float64(float64, float64, float64, float64, float64, float64, float64, float64)"]
+_friction_ufunc = vectorize(_SIG, cache=True)(friction_scalar.py_func)
+_friction_derivative_ufunc = vectorize(_SIG, cache=True)(friction_derivative_scalar.py_func)
+
+
+def friction_constants(rheology: Rheology) -> tuple[float, ...]:
+    """``(I1, A, alpha, mu1, mu2, I0, mu_inf)``: the arguments of the scalar laws."""
+    I1, A = regularisation_constants(rheology)
+    r = rheology
+    return (I1, A, r.alpha, r.mu1, r.mu2, r.I0, r.mu_inf)
+
+
 def friction(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     """Partially regularised friction coefficient mu(I) [1] (eq. ``muIreg``).
 
@@ -239,12 +279,8 @@ def friction(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     ----------
     Barker & Gray (2017), J. Fluid Mech. 828, 5, their eq. (6.3).
     """
-    I = np.asarray(inertial, dtype=float)
-    I1, A = regularisation_constants(rheology)
-    with np.errstate(divide="ignore"):
-        # ln A - ln I, not ln(A / I): A / I overflows for subnormal I.
-        low = np.sqrt(rheology.alpha / (np.log(A) - np.log(np.minimum(I, I1))))
-    return np.where(I <= I1, low, friction_high(I, rheology))
+    return np.asarray(_friction_ufunc(np.asarray(inertial, dtype=np.float64),
+                                      *friction_constants(rheology)))
 
 
 def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
@@ -254,13 +290,8 @@ def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     :func:`friction_high_derivative`. At ``I = I1`` the low-branch (left) slope is
     returned, consistent with the branch that contains I1.
     """
-    I = np.asarray(inertial, dtype=float)
-    I1, _ = regularisation_constants(rheology)
-    Il = np.minimum(I, I1)
-    mu = friction(Il, rheology)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        low = np.where(Il > 0.0, mu**3 / (2.0 * rheology.alpha * Il), np.inf)
-    return np.where(I <= I1, low, friction_high_derivative(I, rheology))
+    return np.asarray(_friction_derivative_ufunc(np.asarray(inertial, dtype=np.float64),
+                                                 *friction_constants(rheology)))
 
 
 def inverse_friction(mu: ArrayLike, rheology: Rheology) -> FloatArray:

@@ -17,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from .parameters import Parameters
@@ -156,60 +157,130 @@ def reference_state(parameters: Parameters) -> tuple[float, float, float]:
 
 
 # --- registry entries: value and partial derivatives --------------------------------
+#
+# Each law is one scalar, compiled function ``law(gd, phi, p, c) -> (value, d/dgd,
+# d/dphi)`` with its constants in the array ``c``. The model's face kernel calls it
+# per face (by code); the registry functions below apply it to arrays. One formula,
+# one place.
+
+@njit(cache=True)
+def law_trewhela2021(
+    gd: float, phi: float, p: float, c: FloatArray
+) -> tuple[float, float, float]:
+    """Segregation velocity of eq. ``fsl`` and its partials; ``c = [d_l, R, cB, cE, rho, g]``."""
+    d_l, R, cB, cE, rho, g = c[0], c[1], c[2], c[3], c[4], c[5]
+    a = R - 1.0
+    d = d_l * (1.0 - (1.0 - 1.0 / R) * phi)
+    dd = -d_l * (1.0 - 1.0 / R)  # d dbar / d phi
+    k = cB * rho * g / p
+    S = a + cE * (1.0 - phi) * a * a
+    agd = abs(gd)
+    sgd = 1.0 if gd > 0.0 else (-1.0 if gd < 0.0 else 0.0)
+    return (k * agd * d * d * S, k * sgd * d * d * S,
+            k * agd * (2.0 * d * dd * S - d * d * cE * a * a))
 
 
-def _velocity_trewhela(
-    gd: FloatArray, phi: FloatArray, p: FloatArray, prm: Parameters
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    m, cl = prm.material, prm.closures
-    a = m.size_ratio - 1.0
-    d = mean_diameter(phi, m.d_large, m.size_ratio)
-    dd = -m.d_large * (1.0 - 1.0 / m.size_ratio)  # d dbar / d phi
-    k = cl.cB * m.grain_density * m.gravity / p
-    S = a + cl.cE * (1.0 - phi) * a * a
-    f = k * np.abs(gd) * d * d * S
-    df_dgd = k * np.sign(gd) * d * d * S
-    df_dphi = k * np.abs(gd) * (2.0 * d * dd * S - d * d * cl.cE * a * a)
-    return f, df_dgd, df_dphi
+@njit(cache=True)
+def law_velocity_constant(
+    gd: float, phi: float, p: float, c: FloatArray
+) -> tuple[float, float, float]:
+    """Constant-coefficient segregation velocity ``k S(phi)``; ``c = [k, R - 1, cE]``."""
+    k, a, cE = c[0], c[1], c[2]
+    return k * (a + cE * (1.0 - phi) * a * a), 0.0, -k * cE * a * a
 
 
-def _velocity_constant(
-    gd: FloatArray, phi: FloatArray, p: FloatArray, prm: Parameters
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    m, cl = prm.material, prm.closures
-    gd0, d0, p0 = reference_state(prm)
-    a = m.size_ratio - 1.0
-    k = cl.cB * m.grain_density * m.gravity * gd0 * d0 * d0 / p0
-    f = k * (a + cl.cE * (1.0 - phi) * a * a)
-    return f, np.zeros_like(f), np.full_like(f, -k * cl.cE * a * a)
+@njit(cache=True)
+def law_utter_behringer2004(
+    gd: float, phi: float, p: float, c: FloatArray
+) -> tuple[float, float, float]:
+    """Diffusivity ``cA |gd| dbar^2`` and its partials; ``c = [d_l, R, cA]``."""
+    d_l, R, cA = c[0], c[1], c[2]
+    d = d_l * (1.0 - (1.0 - 1.0 / R) * phi)
+    dd = -d_l * (1.0 - 1.0 / R)
+    sgd = 1.0 if gd > 0.0 else (-1.0 if gd < 0.0 else 0.0)
+    return cA * abs(gd) * d * d, cA * sgd * d * d, cA * abs(gd) * 2.0 * d * dd
 
 
-def _diffusivity_utter(
-    gd: FloatArray, phi: FloatArray, p: FloatArray, prm: Parameters
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    m, cl = prm.material, prm.closures
-    d = mean_diameter(phi, m.d_large, m.size_ratio)
-    dd = -m.d_large * (1.0 - 1.0 / m.size_ratio)
-    D = cl.cA * np.abs(gd) * d * d
-    return D, cl.cA * np.sign(gd) * d * d, cl.cA * np.abs(gd) * 2.0 * d * dd
+@njit(cache=True)
+def law_diffusivity_constant(
+    gd: float, phi: float, p: float, c: FloatArray
+) -> tuple[float, float, float]:
+    """Constant diffusivity ``D0``; ``c = [D0]``."""
+    return c[0], 0.0, 0.0
 
 
-def _diffusivity_constant(
-    gd: FloatArray, phi: FloatArray, p: FloatArray, prm: Parameters
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    gd0, d0, _ = reference_state(prm)
-    D = np.full(np.shape(phi), prm.closures.cA * gd0 * d0 * d0)
-    return D, np.zeros_like(D), np.zeros_like(D)
+@njit(cache=True)
+def evaluate_law(kind: int, code: int, gd: float, phi: float, p: float,
+                 c: FloatArray) -> tuple[float, float, float]:
+    """Dispatch to a law by (kind, code): kind 0 = velocity, 1 = diffusivity."""
+    if kind == 0:
+        if code == 0:
+            return law_trewhela2021(gd, phi, p, c)
+        return law_velocity_constant(gd, phi, p, c)
+    if code == 0:
+        return law_utter_behringer2004(gd, phi, p, c)
+    return law_diffusivity_constant(gd, phi, p, c)
+
+
+@njit(cache=True)
+def _apply(kind: int, code: int, gd: FloatArray, phi: FloatArray, p: FloatArray,
+           c: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    n = gd.size
+    v, dg, dp = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        v[i], dg[i], dp[i] = evaluate_law(kind, code, gd[i], phi[i], p[i], c)
+    return v, dg, dp
+
+
+def law_constants(kind: str, name: str, parameters: Parameters) -> tuple[int, FloatArray]:
+    """The code and constant array of a law, for :func:`evaluate_law`.
+
+    Parameters
+    ----------
+    kind : {"velocity", "diffusivity"}
+    name : str
+        A key of :data:`SEGREGATION_VELOCITIES` or :data:`DIFFUSIVITIES`.
+    parameters : Parameters
+        The run.
+    """
+    m, cl = parameters.material, parameters.closures
+    if kind == "velocity":
+        if name == "trewhela2021":
+            return 0, np.array([m.d_large, m.size_ratio, cl.cB, cl.cE, m.grain_density, m.gravity])
+        if name == "constant":
+            gd0, d0, p0 = reference_state(parameters)
+            k = cl.cB * m.grain_density * m.gravity * gd0 * d0 * d0 / p0
+            return 1, np.array([k, m.size_ratio - 1.0, cl.cE])
+    elif kind == "diffusivity":
+        if name == "utter_behringer2004":
+            return 0, np.array([m.d_large, m.size_ratio, cl.cA])
+        if name == "constant":
+            gd0, d0, _ = reference_state(parameters)
+            return 1, np.array([cl.cA * gd0 * d0 * d0])
+    raise ValueError(f"unknown {kind} law {name!r}")
+
+
+def _registry_entry(kind: str, name: str) -> ClosureLaw:
+    k = 0 if kind == "velocity" else 1
+
+    def law(gd: FloatArray, phi: FloatArray, p: FloatArray,
+            prm: Parameters) -> tuple[FloatArray, FloatArray, FloatArray]:
+        code, c = law_constants(kind, name, prm)
+        g, ph, pp = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in (gd, phi, p)))
+        out = _apply(k, code, g.ravel(), ph.ravel(), pp.ravel(), c)
+        return out[0].reshape(g.shape), out[1].reshape(g.shape), out[2].reshape(g.shape)
+
+    law.__name__ = f"{kind}_{name}"
+    law.__doc__ = f"{kind} law {name!r} on arrays: (value, d/dshear_rate, d/dphi)."
+    return law
 
 
 #: Segregation-velocity laws by name: ``law(gd, phi, p, prm) -> (f, df/dgd, df/dphi)``.
 SEGREGATION_VELOCITIES: dict[str, ClosureLaw] = {
-    "trewhela2021": _velocity_trewhela,
-    "constant": _velocity_constant,
+    n: _registry_entry("velocity", n) for n in ("trewhela2021", "constant")
 }
 
 #: Diffusivity laws by name: ``law(gd, phi, p, prm) -> (D, dD/dgd, dD/dphi)``.
 DIFFUSIVITIES: dict[str, ClosureLaw] = {
-    "utter_behringer2004": _diffusivity_utter,
-    "constant": _diffusivity_constant,
+    n: _registry_entry("diffusivity", n) for n in ("utter_behringer2004", "constant")
 }

@@ -1,0 +1,97 @@
+"""xarray / netCDF output with CF-style attributes.
+
+A run is an ``xarray.Dataset`` with dimensions ``time`` (nondimensional ``th``) and
+``z`` (cell centres, m); every variable has ``units`` and ``long_name``. The
+parameters are stored as exact JSON in the attribute ``parameters``, so
+:func:`load` followed by :func:`parameters_of` rebuilds equal parameters.
+Files are written atomically (a temporary file renamed into place), so an
+interrupted write never leaves a truncated result behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from .parameters import Parameters
+
+__all__ = ["save", "load", "parameters_of", "summary_of", "atomic_write_text"]
+
+
+def _clean_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
+    """netCDF attributes must be str or numbers: encode the rest as JSON."""
+    out: dict[str, Any] = {}
+    for k, v in attrs.items():
+        if isinstance(v, bool):
+            out[k] = int(v)
+        elif v is None:
+            out[k] = "null"
+        elif isinstance(v, (str, int, float, np.integer, np.floating)):
+            out[k] = v
+        else:
+            out[k] = json.dumps(v)
+    return out
+
+
+def save(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
+    """Write a run to netCDF (h5netcdf engine) atomically; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = ds.copy()
+    out.attrs = _clean_attrs(dict(ds.attrs))
+    for name in out.variables:
+        out[name].attrs = _clean_attrs(dict(out[name].attrs))
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        out.to_netcdf(tmp, engine="h5netcdf")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load(path: str | os.PathLike[str]) -> xr.Dataset:
+    """Read a run written by :func:`save` (fully into memory; the file is closed)."""
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        return ds.load()
+
+
+def parameters_of(ds: xr.Dataset) -> Parameters:
+    """The :class:`~segen.parameters.Parameters` stored in a run's attributes."""
+    try:
+        return Parameters.from_json(ds.attrs["parameters"])
+    except KeyError:
+        raise ValueError("dataset has no 'parameters' attribute: not a segen run") from None
+
+
+def summary_of(ds: xr.Dataset) -> dict[str, Any]:
+    """The run summary (the ``--json`` object) stored in a run's attributes."""
+    s = ds.attrs.get("summary")
+    if s is None:
+        raise ValueError("dataset has no 'summary' attribute: not a segen run")
+    return dict(json.loads(s)) if isinstance(s, str) else dict(s)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write text to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+

@@ -1,0 +1,441 @@
+"""The shear cell: coupled momentum and segregation in finite volumes.
+
+This is the only place where the closures meet the grid (paper section 4,
+eq. ``nseg``, solved in dimensional form as MODEL.md section 4 requires)::
+
+    rho Phi du/dt = d tau / dz,          tau = mubar(I, phi) p sign(du/dz)
+    dphi/dt = d/dz [ f phi (1 - phi) + D dphi/dz ]
+
+Unknowns are cell averages of ``uh = u/u0`` and ``phi``, interleaved
+``y = [uh_0, phi_0, uh_1, phi_1, ...]`` so the Jacobian is banded (3 sub- and 3
+super-diagonals); time is ``th = t u0 / h``. Stresses and fluxes live at faces
+(:meth:`ShearCell.face_quantities`), and the right-hand side and the energy budgets
+are both built from them. The Jacobian is assembled as the divergence of the
+face-flux derivatives, so its column sums for phi vanish and ``int phi dz`` is
+conserved to round-off by the Newton iterations.
+
+Walls: ``u(0) = 0``; top ``u(h) = u0`` (``"velocity"``) or ``tau(h) = mu0 p0``
+(``"stress"``); zero total segregation flux at both. At a wall face the velocity
+gradient is taken across the half cell, ``(u_wall - u_adjacent) / (dz/2)``, and phi
+is that of the adjacent cell.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+from .grid import Grid
+from .parameters import Parameters
+from .rheology import friction_constants, friction_derivative_scalar, friction_scalar
+from .segregation import evaluate_law, law_constants
+
+__all__ = ["ShearCell", "FaceQuantities", "INITIAL_STATES", "STRESS_I_REG"]
+
+FloatArray = NDArray[np.float64]
+
+#: Start-from-rest regularisation of the stress (MODEL.md section 4). At a face at
+#: rest ``d tau / d gammadot`` is infinite and ``tau`` flips sign with ``gammadot``
+#: within any tolerance (``mu(1e-30) = 0.16``), which stalls a stiff integrator. The
+#: stress is evaluated as ``tau = mubar(I_e) p I / I_e`` with
+#: ``I_e = sqrt(I^2 + I_reg^2)``: smooth and odd in ``gammadot``, with a finite (very
+#: large) viscosity at rest. Where ``I >> I_reg`` the relative change of ``tau`` is
+#: ``(I_reg / I)^2 / 2``: 5e-15 at the smallest steady I of the paper's runs (1e-3).
+STRESS_I_REG = 1e-10
+
+INITIAL_STATES = ("graded", "mixed", "inverse")
+
+
+@dataclass(frozen=True)
+class FaceQuantities:
+    """Stresses and fluxes at the N + 1 faces (SI units).
+
+    Attributes
+    ----------
+    shear_rate : du/dz [s-1] (wall faces across the half cell; NaN at a stress top).
+    phi : face concentration [1] (adjacent cell at the walls).
+    dphi_dz : concentration gradient [m-1] (0 at the walls).
+    pressure : p [Pa].
+    inertial : I [1].
+    stress : tau [Pa] (tau = mu0 p0 at a stress top).
+    velocity_jump : u_right - u_left across each face [m s-1]; wall faces use the wall velocity.
+    segregation_velocity : f [m s-1].
+    diffusivity : D [m2 s-1].
+    segregation_flux : f phi (1 - phi) [m s-1] (0 at walls, which carry zero total flux).
+    diffusive_flux : D dphi/dz [m s-1] (0 at walls).
+    """
+
+    shear_rate: FloatArray
+    phi: FloatArray
+    dphi_dz: FloatArray
+    pressure: FloatArray
+    inertial: FloatArray
+    stress: FloatArray
+    velocity_jump: FloatArray
+    segregation_velocity: FloatArray
+    diffusivity: FloatArray
+    segregation_flux: FloatArray
+    diffusive_flux: FloatArray
+
+    @property
+    def total_flux(self) -> FloatArray:
+        """``f phi (1 - phi) + D dphi/dz`` [m s-1]; dphi/dt is its divergence."""
+        return self.segregation_flux + self.diffusive_flux
+
+
+class ShearCell:
+    """Finite-volume model of the sheared bidisperse layer.
+
+    Parameters
+    ----------
+    parameters : Parameters
+        Material, rheology, closures and cell.
+    n_cells : int
+        Number of cells N.
+    stress_regularisation : float
+        ``I_reg`` of the start-from-rest regularisation (see :data:`STRESS_I_REG`);
+        0 gives the bare law.
+    """
+
+    bandwidth = (3, 3)  # (lower, upper) of the interleaved Jacobian
+
+    def __init__(
+        self,
+        parameters: Parameters,
+        n_cells: int = 200,
+        stress_regularisation: float = STRESS_I_REG,
+    ) -> None:
+        if not stress_regularisation >= 0.0:
+            raise ValueError(
+                f"stress_regularisation = {stress_regularisation!r} must be >= 0"
+            )
+        self.stress_regularisation = float(stress_regularisation)
+        self.parameters = parameters
+        self.depth = parameters.depth
+        self.grid = Grid(int(n_cells), self.depth)
+        m, c = parameters.material, parameters.cell
+        self.n_cells = self.grid.n_cells
+        self.n_unknowns = 2 * self.n_cells
+        self.u0 = c.u0
+        self.velocity_top = c.top == "velocity"
+        rho_bulk = m.grain_density * m.solids_fraction
+        z = self.grid.faces
+        if c.pressure == "constant":
+            self.pressure = np.full(z.size, c.p0)
+        else:
+            self.pressure = c.p0 + rho_bulk * m.gravity * (self.depth - z)
+        self.pressure_cells = np.interp(self.grid.centres, z, self.pressure)
+        # th-rate prefactors: duh/dth = a_u div(tau), dphi/dth = a_phi div(F).
+        self.a_u = self.depth / (c.u0**2 * rho_bulk)
+        self.a_phi = self.depth / c.u0
+        self._sqrt_p_rho = np.sqrt(self.pressure / m.grain_density)
+        self._stress_top = c.mu0 * c.p0
+        self._jac_pattern = self._band_pattern()
+        self._spacing = np.full(self.n_cells + 1, self.grid.dz)
+        self._spacing[0] = self._spacing[-1] = 0.5 * self.grid.dz
+        # Arguments of the compiled face kernel (few, to keep the call cheap): scalars,
+        # face pressures, constants of the laws.
+        cl = parameters.closures
+        vcode, vconst = law_constants("velocity", cl.segregation_velocity, parameters)
+        dcode, dconst = law_constants("diffusivity", cl.diffusivity, parameters)
+        scalars = np.array([
+            float(self.velocity_top), self._stress_top, self.u0, self.grid.dz,
+            self.stress_regularisation, float(vcode), float(dcode), self.a_u, self.a_phi,
+        ])
+        consts = np.array([m.d_large, m.size_ratio, m.chi_mu, m.grain_density,
+                           *friction_constants(parameters.rheology)])
+        #: (scalars, p, sqrt(p/rho), constants, velocity-law constants, diffusivity-law ones)
+        self.kernel_args = (scalars, self.pressure, self._sqrt_p_rho, consts, vconst, dconst)
+
+    # --- state --------------------------------------------------------------------
+    def split(self, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """``(uh, phi)`` cell arrays from the interleaved state (views)."""
+        y = np.asarray(y)
+        return y[..., 0::2], y[..., 1::2]
+
+    def join(self, uh: ArrayLike, phi: ArrayLike) -> FloatArray:
+        """Interleaved state from cell arrays of ``uh`` and ``phi``."""
+        uh, phi = np.broadcast_arrays(np.asarray(uh, float), np.asarray(phi, float))
+        y = np.empty(uh.shape[:-1] + (2 * uh.shape[-1],))
+        y[..., 0::2] = uh
+        y[..., 1::2] = phi
+        return y
+
+    def initial_state(
+        self, kind: str | ArrayLike | Callable[[FloatArray], ArrayLike] = "graded",
+        phi_mean: float | None = None,
+    ) -> FloatArray:
+        """Layer at rest with a chosen concentration profile (MODEL.md section 4).
+
+        Parameters
+        ----------
+        kind : str, array_like or callable
+            ``"graded"`` (normally graded: small grains on top, interface at
+            ``zh = 1 - phibar``), ``"mixed"`` (uniform phibar), ``"inverse"`` (small
+            grains below, interface at ``zh = phibar``), an array of N cell values, or a
+            callable of ``zh`` returning phi.
+        phi_mean : float, optional
+            Mean concentration phibar [1]; default ``cell.phi_mean``. For the step
+            profiles the cut cell holds the fraction that makes the mean exact.
+        """
+        pbar = self.parameters.cell.phi_mean if phi_mean is None else float(phi_mean)
+        if not 0.0 < pbar < 1.0:
+            raise ValueError(f"phi_mean = {pbar!r} is outside the allowed range (0, 1)")
+        zh = self.grid.centres / self.depth
+        unit = Grid(self.n_cells, 1.0)
+        if isinstance(kind, str):
+            if kind == "graded":
+                phi = unit.cut_cell_step(1.0 - pbar, 0.0, 1.0)
+            elif kind == "inverse":
+                phi = unit.cut_cell_step(pbar, 1.0, 0.0)
+            elif kind == "mixed":
+                phi = np.full(self.n_cells, pbar)
+            else:
+                raise ValueError(
+                    f"initial state {kind!r} is not one of {', '.join(INITIAL_STATES)}, "
+                    "an array of cell values or a function of zh"
+                )
+        else:
+            phi = np.asarray(kind(zh) if callable(kind) else kind, dtype=float)
+            if phi.shape != (self.n_cells,):
+                raise ValueError(
+                    f"initial profile has shape {phi.shape}, expected ({self.n_cells},)"
+                )
+            if not np.all(np.isfinite(phi)) or phi.min() < 0.0 or phi.max() > 1.0:
+                raise ValueError("initial profile must be finite and within [0, 1]")
+        return self.join(np.zeros(self.n_cells), phi)
+
+    # --- face quantities ----------------------------------------------------------
+    def face_quantities(self, y: ArrayLike) -> FaceQuantities:
+        """Stresses and fluxes at all faces for the state ``y`` (SI units)."""
+        fq, _ = self._faces(np.asarray(y, dtype=float), derivatives=False)
+        return fq
+
+    def _faces(self, y: FloatArray, derivatives: bool) -> tuple[FaceQuantities, dict[str, Any]]:
+        out = _face_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args, derivatives)
+        gd, phif, dphi, inert, tau, du, f, D, seg, dif = out[:10]
+        fq = FaceQuantities(gd, phif, dphi, self.pressure, inert, tau, du, f, D, seg, dif)
+        extra: dict[str, Any] = {}
+        if derivatives:
+            extra = dict(spacing=self._spacing, dtau_dgd=out[10], dtau_dphi=out[11],
+                         dF_dgd=out[12], dF_dphif=out[13], D=D)
+        return fq, extra
+
+    # --- evolution ------------------------------------------------------------------
+    def rhs(self, t: float, y: FloatArray) -> FloatArray:
+        """``dy/dth`` for the interleaved state (paper eq. ``nseg``, dimensional form).
+
+        ``duh/dth = a_u (tau_{j+1/2} - tau_{j-1/2}) / dz`` and
+        ``dphi/dth = a_phi (F_{j+1/2} - F_{j-1/2}) / dz`` with the face quantities of
+        :meth:`face_quantities` (computed in :func:`_rhs_kernel`).
+        """
+        return _rhs_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args)
+
+    def _face_derivatives(self, y: FloatArray) -> tuple[FloatArray, ...]:
+        """Derivatives of face stress and flux w.r.t. the left/right cell unknowns.
+
+        Returns arrays over the N + 1 faces: ``(tau_uL, tau_pL, tau_uR, tau_pR,
+        F_uL, F_pL, F_uR, F_pR)``, where L/R are the cells below/above the face and
+        u/p stand for uh/phi. Entries that refer to a wall are zero.
+        """
+        _, e = self._faces(y, derivatives=True)
+        N, dz, u0 = self.n_cells, self.grid.dz, self.u0
+        s = e["spacing"]
+        g_u = u0 / s  # d gd / d uh_right (= - d gd / d uh_left)
+        wL = np.full(N + 1, 0.5)  # d phi_f / d phi_left
+        wR = np.full(N + 1, 0.5)
+        wL[0], wR[0] = 0.0, 1.0  # bottom wall face: phi of cell 0 (its right)
+        wL[-1], wR[-1] = 1.0, 0.0  # top wall face: phi of cell N-1 (its left)
+        tau_uR = e["dtau_dgd"] * g_u
+        tau_uL = -tau_uR.copy()
+        tau_uL[0] = 0.0  # no cell below the bottom wall
+        tau_uR[-1] = 0.0  # no cell above the top wall
+        tau_pL = e["dtau_dphi"] * wL
+        tau_pR = e["dtau_dphi"] * wR
+        F_uR = e["dF_dgd"] * g_u
+        F_uL = -F_uR.copy()
+        F_pL = e["dF_dphif"] * 0.5 - e["D"] / dz
+        F_pR = e["dF_dphif"] * 0.5 + e["D"] / dz
+        for a in (F_uL, F_uR, F_pL, F_pR):
+            a[0] = a[-1] = 0.0  # walls carry zero total flux
+        return tau_uL, tau_pL, tau_uR, tau_pR, F_uL, F_pL, F_uR, F_pR
+
+    def jacobian_banded(self, t: float, y: FloatArray) -> FloatArray:
+        """Jacobian in LAPACK banded storage ``ab[u + i - j, j] = J[i, j]``, shape (7, 2N)."""
+        N = self.n_cells
+        tau_uL, tau_pL, tau_uR, tau_pR, F_uL, F_pL, F_uR, F_pR = self._face_derivatives(y)
+        au, ap = self.a_u / self.grid.dz, self.a_phi / self.grid.dz
+        lo, up = self.bandwidth
+        ab = np.zeros((lo + up + 1, 2 * N))
+        j = np.arange(N)
+        # Row of cell j: a [G_{j+1} - G_j]; face j+1 has cell j on its left, j+1 on its
+        # right; face j has j-1 on its left and j on its right.
+        blocks = (
+            # (row offset, column offset in cells, column field, values)
+            (0, 0, 0, au * (tau_uL[1:] - tau_uR[:-1])),
+            (0, 0, 1, au * (tau_pL[1:] - tau_pR[:-1])),
+            (0, 1, 0, au * tau_uR[1:]),
+            (0, 1, 1, au * tau_pR[1:]),
+            (0, -1, 0, -au * tau_uL[:-1]),
+            (0, -1, 1, -au * tau_pL[:-1]),
+            (1, 0, 0, ap * (F_uL[1:] - F_uR[:-1])),
+            (1, 0, 1, ap * (F_pL[1:] - F_pR[:-1])),
+            (1, 1, 0, ap * F_uR[1:]),
+            (1, 1, 1, ap * F_pR[1:]),
+            (1, -1, 0, -ap * F_uL[:-1]),
+            (1, -1, 1, -ap * F_pL[:-1]),
+        )
+        for r, dc, fc, vals in blocks:
+            rows = 2 * j + r
+            cols = 2 * (j + dc) + fc
+            ok = (cols >= 0) & (cols < 2 * N)
+            ab[up + rows[ok] - cols[ok], cols[ok]] += vals[ok]
+        return ab
+
+    def _band_pattern(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        n = self.n_unknowns
+        lo, up = self.bandwidth
+        rows, cols, slots = [], [], []
+        for k in range(-up, lo + 1):  # k = i - j
+            j = np.arange(max(0, -k), min(n, n - k))
+            rows.append(j + k)
+            cols.append(j)
+            slots.append(np.full(j.size, up + k))
+        return np.concatenate(rows), np.concatenate(cols), np.concatenate(slots)
+
+    def jacobian(self, t: float, y: FloatArray) -> sp.csc_matrix:
+        """Analytic Jacobian ``d rhs / d y`` as a sparse CSC matrix (banded pattern)."""
+        ab = self.jacobian_banded(t, y)
+        r, c, s = self._jac_pattern
+        n = self.n_unknowns
+        return sp.csc_matrix((ab[s, c], (r, c)), shape=(n, n))
+
+    def jacobian_sparsity(self) -> sp.csc_matrix:
+        """The banded sparsity pattern (for finite-difference Jacobians)."""
+        r, c, _ = self._jac_pattern
+        n = self.n_unknowns
+        return sp.csc_matrix((np.ones(r.size), (r, c)), shape=(n, n))
+
+    # --- diagnostics ----------------------------------------------------------------
+    def cell_peclet(self) -> float:
+        """Largest cell Péclet number ``max_phi (f / D) dz`` [1].
+
+        ``f / D = cB rho g S(phi) / (cA p)`` is largest at ``phi = 0`` and at the
+        smallest pressure, p0 (both pressure modes). The concentration flux is
+        centred; its discrete solution is monotone (and ``0 <= phi <= 1``) when this
+        is at most 2.
+        """
+        m, c, cl = self.parameters.material, self.parameters.cell, self.parameters.closures
+        a = m.size_ratio - 1.0
+        s_max = a + cl.cE * a * a
+        return cl.cB * m.grain_density * m.gravity * s_max * self.grid.dz / (cl.cA * c.p0)
+
+
+@njit(cache=True)
+def _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, derivatives):
+    """Face stresses, fluxes and (optionally) their derivatives, one loop over faces.
+
+    ``y`` is the interleaved state; the other arguments are :attr:`ShearCell.kernel_args`.
+    The constitutive laws are the compiled scalar functions of :mod:`segen.rheology`
+    and :mod:`segen.segregation`. Face k has cell k - 1 below and cell k above; at a
+    wall the velocity gradient is taken across the half cell and phi is the adjacent
+    cell's. ``tau = mubar(I_e) p I / I_e`` (start-from-rest regularisation,
+    :data:`STRESS_I_REG`); at a stress top ``tau_N = mu0 p0`` and the shear rate there
+    is undefined (NaN).
+    """
+    N = y.size // 2
+    velocity_top = scalars[0] != 0.0
+    stress_top, u0, dz, i_reg = scalars[1], scalars[2], scalars[3], scalars[4]
+    vcode, dcode = int(scalars[5]), int(scalars[6])
+    d_l, R, chi = consts[0], consts[1], consts[2]  # consts[3] is rho (in sqrt_p_rho)
+    I1, A, alpha, mu1, mu2, I0, mu_inf = (consts[4], consts[5], consts[6], consts[7],
+                                          consts[8], consts[9], consts[10])
+    R_mu = 1.0 / (1.0 - chi)
+    dd = -d_l * (1.0 - 1.0 / R)
+    M = N + 1
+    gd, phif, dphi, inert = np.empty(M), np.empty(M), np.zeros(M), np.empty(M)
+    tau, du, f, D = np.empty(M), np.empty(M), np.empty(M), np.empty(M)
+    seg, dif = np.zeros(M), np.zeros(M)
+    nd = M if derivatives else 0
+    dtau_dgd, dtau_dphi = np.zeros(nd), np.zeros(nd)
+    dF_dgd, dF_dphif = np.zeros(nd), np.zeros(nd)
+    u_top = 1.0 if velocity_top else y[2 * N - 2]
+    for k in range(M):
+        if k == 0:
+            jump, spacing, pf, dp = y[0], 0.5 * dz, y[1], 0.0
+        elif k == N:
+            jump, spacing, pf, dp = u_top - y[2 * N - 2], 0.5 * dz, y[2 * N - 1], 0.0
+        else:
+            jump, spacing = y[2 * k] - y[2 * k - 2], dz
+            pf = 0.5 * (y[2 * k + 1] + y[2 * k - 1])
+            dp = (y[2 * k + 1] - y[2 * k - 1]) / dz
+        du[k] = jump * u0
+        g = du[k] / spacing
+        phif[k] = pf
+        dphi[k] = dp
+        if k == N and not velocity_top:
+            gd[k] = math.nan
+            inert[k] = math.nan
+            tau[k] = stress_top
+            f[k] = math.nan
+            D[k] = math.nan
+            continue
+        gd[k] = g
+        dbar = d_l * (1.0 - (1.0 - 1.0 / R) * pf)
+        I = abs(g) * dbar / sqrt_p_rho[k]
+        inert[k] = I
+        ie = math.sqrt(I * I + i_reg * i_reg)
+        sgn = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+        mu = friction_scalar(ie, I1, A, alpha, mu1, mu2, I0, mu_inf)
+        odd = sgn * I / ie if ie > 0.0 else sgn
+        pref = (1.0 - chi * pf) * R_mu
+        tau[k] = pref * mu * p[k] * odd
+        fv, df_dg, df_dp = evaluate_law(0, vcode, g, pf, p[k], vconst)
+        Dv, dD_dg, dD_dp = evaluate_law(1, dcode, g, pf, p[k], dconst)
+        f[k] = fv
+        D[k] = Dv
+        wall = k == 0 or k == N
+        mix = pf * (1.0 - pf)
+        if not wall:
+            seg[k] = fv * mix
+            dif[k] = Dv * dp
+        if derivatives:
+            dmu = friction_derivative_scalar(ie, I1, A, alpha, mu1, mu2, I0, mu_inf)
+            # d/dI [mu(I_e) I / I_e] = mu'(I_e) (I/I_e)^2 + mu(I_e) I_reg^2 / I_e^3
+            if ie > 0.0:
+                dg_dI = dmu * (I / ie) ** 2 + mu * i_reg * i_reg / ie**3
+            else:
+                dg_dI = dmu
+            if not math.isfinite(dg_dI):
+                dg_dI = 0.0
+            dtau_dgd[k] = pref * p[k] * dg_dI * dbar / sqrt_p_rho[k]
+            dI_dphi = abs(g) * dd / sqrt_p_rho[k]
+            dtau_dphi[k] = p[k] * R_mu * (
+                -chi * mu * odd + (1.0 - chi * pf) * sgn * dg_dI * dI_dphi
+            )
+            if not wall:
+                dF_dgd[k] = df_dg * mix + dD_dg * dp
+                dF_dphif[k] = df_dp * mix + fv * (1.0 - 2.0 * pf) + dD_dp * dp
+    return (gd, phif, dphi, inert, tau, du, f, D, seg, dif,
+            dtau_dgd, dtau_dphi, dF_dgd, dF_dphif)
+
+
+@njit(cache=True)
+def _rhs_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst):
+    """The right-hand side: the divergence of the face stress and flux."""
+    out = _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, False)
+    tau, seg, dif = out[4], out[8], out[9]
+    a_u, a_phi, dz = scalars[7], scalars[8], scalars[3]
+    N = y.size // 2
+    dy = np.empty(2 * N)
+    for j in range(N):
+        dy[2 * j] = a_u * (tau[j + 1] - tau[j]) / dz
+        dy[2 * j + 1] = a_phi * ((seg[j + 1] + dif[j + 1]) - (seg[j] + dif[j])) / dz
+    return dy

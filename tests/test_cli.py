@@ -1,0 +1,104 @@
+"""The command line end to end: summaries, files, and one-line errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from segen.cli import main
+from segen.io import load, parameters_of
+
+
+def segen(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "segen.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=300)
+
+
+def test_run_json_summary_and_netcdf(tmp_path):
+    out = tmp_path / "run.nc"
+    r = segen("run", "--mu0", "0.8", "--size-ratio", "1.25", "--cells", "30", "--rtol", "1e-6",
+              "--json", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    for key in ("h", "t_end", "t_end_s", "steady", "E_gp", "E_k", "E_k_species", "Ri", "M",
+                "mass_error", "n_cells", "wall_time_s", "nfev", "status", "Pe", "Sc", "Pe_sr",
+                "Fr", "phase_time", "budget_residual_gp", "budget_residual_k"):
+        assert key in s, key
+    assert s["steady"] is True and s["n_cells"] == 30
+    ds = load(out)
+    assert parameters_of(ds).material.size_ratio == 1.25
+    assert "Psi_gps" in ds and "E_k" in ds
+
+
+def test_config_file_with_flag_override(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[cell]\nmu0 = 0.5\nphi_mean = 0.4\n[material]\nsize_ratio = 2.0\n'
+                   '[run]\ncells = 24\nt_max = 1.0\n')
+    r = segen("run", "--config", str(cfg), "--size-ratio", "1.5", "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["mu0"] == 0.5 and s["size_ratio"] == 1.5 and s["n_cells"] == 24
+    assert s["t_end"] == pytest.approx(1.0) and s["status"] == "t_max"
+
+
+BAD = [
+    (["run", "--mu0", "0.2"], "mu0"),
+    (["run", "--size-ratio", "0.5"], "size_ratio"),
+    (["run", "--phi-mean", "1.5"], "phi_mean"),
+    (["run", "--cells", "abc"], "cells"),
+    (["run", "--cells", "1"], "cells"),
+    (["run", "--rtol", "nan"], "rtol"),
+    (["run", "--initial", "nosuchfile"], "initial"),
+    (["run", "--config", "/nonexistent.toml"], "not found"),
+    (["run", "--rheology", "best"], "rheology"),
+    (["run", "--bogus"], "unrecognized"),
+    (["sweep", "/nonexistent.toml"], "not found"),
+    (["frobnicate"], "invalid choice"),
+]
+
+
+@pytest.mark.parametrize("args,word", BAD, ids=[" ".join(a) for a, _ in BAD])
+def test_bad_input_is_one_line_and_nonzero(args, word):
+    r = segen(*args)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr and word in lines[0]
+
+
+def test_bad_config_content(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[cell]\nmu0 = 'high'\n")
+    r = segen("run", "--config", str(cfg))
+    assert r.returncode == 2 and "mu0" in r.stderr and "Traceback" not in r.stderr
+    cfg.write_text("[cel]\nmu0 = 1\n")
+    r = segen("run", "--config", str(cfg))
+    assert r.returncode == 2 and "cel" in r.stderr
+    cfg.write_text("[cell\n")
+    r = segen("run", "--config", str(cfg))
+    assert r.returncode == 2 and "TOML" in r.stderr
+
+
+def test_solver_failure_is_one_line(monkeypatch, capsys):
+    from segen import simulation
+    from segen.solver import SolverError
+
+    def boom(*a, **k):
+        raise SolverError("BDF failed at t = 0.5 (step size too small); try Radau", 0.5, "x")
+
+    monkeypatch.setattr(simulation, "simulate", boom)
+    assert main(["run", "--cells", "10"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "t = 0.5" in err[0]
+
+
+def test_info_prints_the_regularisation_table():
+    r = segen("info")
+    assert r.returncode == 0
+    assert "15647.4" in r.stdout and "0.00397178" in r.stdout and "as_printed" in r.stdout
+
+
+def test_human_summary(tmp_path):
+    r = segen("run", "--cells", "20", "--size-ratio", "1.25", "--t-max", "1")
+    assert r.returncode == 0 and "Ri" in r.stdout and "status" in r.stdout

@@ -1,0 +1,138 @@
+"""Energy budgets: exact discrete identities at random states, closure on runs."""
+
+import numpy as np
+import pytest
+
+from conftest import cached_run
+from segen.energetics import energies, rate_vector, rates
+from segen.io import summary_of
+from segen.model import ShearCell
+from segen.numbers import froude, stress_number
+from segen.parameters import PAPER_RUNS, paper_parameters
+from segen.simulation import simulate
+from segen.steady import steady_state
+
+CASES = [dict(), dict(top="stress"), dict(pressure="lithostatic"), dict(chi_mu=-0.3),
+         dict(segregation_velocity="constant", diffusivity="constant")]
+
+
+def state(model, seed, monotone=False):
+    rng = np.random.default_rng(seed)
+    uh = rng.uniform(-0.2, 1.0, model.n_cells)
+    if monotone:
+        uh = np.sort(uh)
+    return model.join(uh, rng.uniform(0.0, 1.0, model.n_cells))
+
+
+@pytest.mark.parametrize("changes", CASES, ids=[str(c) or "default" for c in CASES])
+@pytest.mark.parametrize("seed", range(3))
+def test_instantaneous_identities_hold_at_random_states(changes, seed):
+    prm = paper_parameters(0.8, 2.5, **changes)
+    model = ShearCell(prm, 33)
+    y = state(model, seed)
+    dy = model.rhs(0.0, y)
+    uh, phi = model.split(y)
+    duh, dphi = model.split(dy)
+    N, zh, Fr2 = model.n_cells, model.grid.centres / model.depth, froude(prm) ** 2
+    # rates of change from the model's own rhs (chain rule on the discrete energies)
+    dEgp = np.sum(zh * dphi) / N
+    dEk = Fr2 * np.sum(uh * duh) / N
+    dEks = Fr2 * np.sum(0.5 * uh * uh * dphi + phi * uh * duh) / N
+    r = rates(model, y)
+    assert r["Psi_gps"] - r["Psi_gpd"] == pytest.approx(dEgp, rel=1e-12)
+    assert r["Sigma_k"] - r["Psi_mu"] == pytest.approx(dEk, rel=1e-12)
+    lhs = r["Sigma_ks"] - r["Psi_mus"] + r["Psi_ks"] - r["Psi_kd"]
+    assert lhs == pytest.approx(dEks, rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_friction_dissipation_is_non_negative(seed):
+    for changes in CASES:
+        model = ShearCell(paper_parameters(0.8, 2.5, **changes), 25)
+        assert rates(model, state(model, seed))["Psi_mu"] >= 0.0
+
+
+def test_energies_and_dimensional_forms_against_direct_integrals():
+    ds = cached_run(0.8, 2.5)
+    prm = paper_parameters(0.8, 2.5)
+    m = prm.material
+    rho_b, g, h = m.grain_density * m.solids_fraction, m.gravity, prm.depth
+    dz = h / ds.sizes["z"]
+    phi, u, z = ds.phi.values[-1], ds.u.values[-1], ds.z.values
+    assert ds.E_gp_dim.values[-1] == pytest.approx(np.sum(rho_b * g * z * phi) * dz, rel=1e-12)
+    assert ds.E_k_dim.values[-1] == pytest.approx(np.sum(0.5 * rho_b * u * u) * dz, rel=1e-12)
+    assert ds.E_gp.values[-1] == pytest.approx(ds.E_gp_dim.values[-1] / (rho_b * g * h * h))
+    # KE prefactor: Pi, not Fr^2 (they differ by p0 / (rho Phi u0^2) = 5 here)
+    assert stress_number(prm) / froude(prm) ** 2 == pytest.approx(300 / (1500 * 0.04))
+
+
+def test_steady_budgets_balance():
+    ds = cached_run(0.8, 2.5)
+    end = ds.isel(time=-1)
+    assert float(end.Sigma_k) == pytest.approx(float(end.Psi_mu), rel=1e-7)
+    # Psi_gps is negative and cancels Psi_gpd (which enters with a minus sign)
+    assert float(end.Psi_gps) < 0 and float(end.Psi_gpd) < 0
+    assert float(end.Psi_gps) == pytest.approx(float(end.Psi_gpd), rel=1e-5)
+    assert np.all(ds.Psi_gps.values[1:] < 0)  # segregation always consumes GPE
+
+
+def test_budget_residuals_are_small_and_shrink_with_the_tolerance():
+    # Over the run (final) and at every output once the GPE has changed by more than
+    # the solver resolves (th >= 10; before, phi changes ~1e-13 are below atol).
+    final, worst = {}, {}
+    names = ("budget_residual_gp", "budget_residual_k", "budget_residual_ks")
+    for rtol in (1e-5, 1e-8):
+        ds = cached_run(0.8, 2.5, 50, rtol=rtol)
+        late = ds.time.values >= 10.0
+        final[rtol] = [abs(float(ds[n].values[-1])) for n in names]
+        worst[rtol] = [np.abs(ds[n].values[late]).max() for n in names]
+        assert max(final[rtol]) < 1e-4 and max(worst[rtol]) < 1e-4
+    for k in range(3):
+        assert final[1e-8][k] < final[1e-5][k] / 10
+        assert worst[1e-8][k] < worst[1e-5][k] / 10
+
+
+def test_quadrature_of_terms_equals_energy_change_on_a_run():
+    ds = cached_run(0.8, 2.5)
+    dE = ds.E_gp.values - ds.E_gp.values[0]
+    integral = ds.int_Psi_gps.values - ds.int_Psi_gpd.values
+    assert np.abs(dE - integral).max() < 1e-6 * np.abs(dE).max()
+
+
+def test_phase_time_of_the_reference_run():
+    s = summary_of(cached_run(0.8, 2.5))
+    assert s["phase_time"] == pytest.approx(1.466e4, rel=0.02)
+    ds = cached_run(0.8, 2.5)
+    # Psi_gpd is positive before the phase time and negative after it
+    t = ds.time.values
+    before = (t > 100) & (t < 0.9 * s["phase_time"])
+    after = (t > 1.1 * s["phase_time"])
+    assert np.all(ds.Psi_gpd.values[before] > 0) and np.all(ds.Psi_gpd.values[after] < 0)
+
+
+def test_kinetic_energy_equilibrates_long_before_the_potential_energy():
+    s = summary_of(cached_run(0.8, 2.5))
+    assert s["ke_equilibrium_time"] < 10
+    assert s["gpe_equilibrium_time"] > 1e3 * s["ke_equilibrium_time"]
+
+
+@pytest.mark.parametrize("mu0,R", PAPER_RUNS)
+def test_steady_Ri_and_M_at_400_cells_match_the_semi_analytic_state(mu0, R):
+    s = summary_of(cached_run(mu0, R, 400))
+    ss = steady_state(paper_parameters(mu0, R))
+    assert s["Ri"] == pytest.approx(ss.Ri, rel=1e-4)
+    assert s["M"] == pytest.approx(ss.M, abs=2e-4)
+
+
+def test_rate_vector_matches_rates():
+    model = ShearCell(paper_parameters(), 10)
+    y = state(model, 9)
+    v = rate_vector(model, y)
+    r = rates(model, y)
+    assert v[0] == r["Psi_gps"] and v[3] == r["Psi_mu"]
+    assert energies(model, y).shape == (3,)
+
+
+def test_short_run_identity_through_time():
+    ds = simulate(paper_parameters(0.8, 2.5), n_cells=30, t_max=5.0, rtol=1e-9)
+    assert np.abs(ds.budget_residual_k.values).max() < 1e-6

@@ -1,0 +1,49 @@
+"""netCDF round trip and atomic writes."""
+
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from conftest import cached_run
+from segen.io import atomic_write_text, load, parameters_of, save, summary_of
+from segen.parameters import paper_parameters
+
+
+def test_round_trip_rebuilds_equal_parameters_and_data(tmp_path):
+    ds = cached_run(0.8, 2.5, 50, rtol=1e-5)
+    path = save(ds, tmp_path / "sub" / "run.nc")
+    back = load(path)
+    assert parameters_of(back) == parameters_of(ds) == paper_parameters(0.8, 2.5)
+    assert summary_of(back) == summary_of(ds)
+    for name in ("u", "phi", "E_gp", "Psi_mu", "budget_residual_gp"):
+        np.testing.assert_array_equal(back[name].values, ds[name].values)
+        assert back[name].attrs["units"] == ds[name].attrs["units"]
+    assert back.attrs["segen_version"] == ds.attrs["segen_version"]
+    assert json.loads(back.attrs["solver"])["method"] == "BDF"
+    assert not list(tmp_path.glob("sub/.*.tmp"))
+
+
+def test_not_a_segen_file(tmp_path):
+    xr.Dataset({"a": ("x", [1.0])}).to_netcdf(tmp_path / "x.nc", engine="h5netcdf")
+    ds = load(tmp_path / "x.nc")
+    with pytest.raises(ValueError, match="parameters"):
+        parameters_of(ds)
+    with pytest.raises(ValueError, match="summary"):
+        summary_of(ds)
+
+
+def test_atomic_write_replaces_and_leaves_no_temporary(tmp_path):
+    p = tmp_path / "a.txt"
+    atomic_write_text(p, "one")
+    atomic_write_text(p, "two")
+    assert p.read_text() == "two"
+    assert [f.name for f in tmp_path.iterdir()] == ["a.txt"]
+
+
+def test_failed_save_leaves_nothing(tmp_path):
+    ds = xr.Dataset({"a": ("x", np.array([object()], dtype=object))})
+    with pytest.raises(ValueError):
+        save(ds, tmp_path / "bad.nc")
+    assert list(tmp_path.iterdir()) == []

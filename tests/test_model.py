@@ -1,0 +1,142 @@
+"""The finite-volume model at random states: Jacobian, conservation, structure."""
+
+import numpy as np
+import pytest
+
+from segen.model import ShearCell
+from segen.parameters import paper_parameters
+
+
+def random_state(model: ShearCell, seed: int, monotone: bool = False) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    N = model.n_cells
+    uh = rng.uniform(0.0, 1.0, N)
+    if monotone:
+        uh = np.sort(uh)
+    phi = rng.uniform(0.02, 0.98, N)
+    return model.join(uh, phi)
+
+
+def fd_jacobian(model: ShearCell, y: np.ndarray, eps: float = 1e-7) -> np.ndarray:
+    J = np.empty((y.size, y.size))
+    for k in range(y.size):
+        yp, ym = y.copy(), y.copy()
+        yp[k] += eps
+        ym[k] -= eps
+        J[:, k] = (model.rhs(0.0, yp) - model.rhs(0.0, ym)) / (2 * eps)
+    return J
+
+
+CASES = [
+    dict(),
+    dict(top="stress"),
+    dict(pressure="lithostatic"),
+    dict(chi_mu=-0.2),
+    dict(segregation_velocity="constant", diffusivity="constant"),
+    dict(regularisation="c1"),
+]
+
+
+@pytest.mark.parametrize("changes", CASES, ids=[str(c) or "default" for c in CASES])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_analytic_jacobian_matches_finite_differences(changes, seed):
+    model = ShearCell(paper_parameters(0.8, 2.5, **changes), 12)
+    y = random_state(model, seed)
+    J = model.jacobian(0.0, y).toarray()
+    Jfd = fd_jacobian(model, y)
+    scale = np.abs(Jfd).max(axis=1, keepdims=True)  # per-row scale (u and phi rows differ)
+    assert np.abs(J - Jfd).max() / scale.min() < 1e-6 or np.all(np.abs(J - Jfd) <= 1e-6 * scale)
+
+
+def test_jacobian_is_banded_and_banded_storage_agrees():
+    model = ShearCell(paper_parameters(0.5, 2.0), 30)
+    y = random_state(model, 3)
+    J = model.jacobian(0.0, y).toarray()
+    i, j = np.nonzero(J)
+    lo, up = model.bandwidth
+    assert (i - j).max() <= lo and (j - i).max() <= up
+    ab = model.jacobian_banded(0.0, y)
+    n = y.size
+    for ii in range(n):
+        for jj in range(max(0, ii - lo), min(n, ii + up + 1)):
+            assert ab[up + ii - jj, jj] == J[ii, jj]
+    assert model.jacobian(0.0, y).nnz <= (lo + up + 1) * n
+
+
+def test_phi_columns_of_jacobian_sum_to_zero():
+    # d/dy of sum_j phi_j vanishes: Newton iterations conserve int phi dz.
+    model = ShearCell(paper_parameters(0.8, 2.5), 40)
+    y = random_state(model, 4)
+    J = model.jacobian(0.0, y).toarray()
+    col = J[1::2, :].sum(axis=0)
+    assert np.abs(col).max() <= 1e-14 * np.abs(J[1::2, :]).max()
+
+
+def test_rhs_conserves_phi_and_zero_wall_flux():
+    model = ShearCell(paper_parameters(0.8, 2.5), 25)
+    y = random_state(model, 5)
+    dphi = model.rhs(0.0, y)[1::2]
+    assert abs(dphi.sum()) <= 1e-14 * np.abs(dphi).sum()
+    fq = model.face_quantities(y)
+    assert fq.total_flux[0] == 0.0 and fq.total_flux[-1] == 0.0
+
+
+def test_uniform_shear_uniform_phi_is_a_momentum_equilibrium():
+    # Linear velocity, uniform phi, constant p, chi_mu = 0: uniform stress, du/dt = 0.
+    prm = paper_parameters(0.8, 2.5, chi_mu=0.0)
+    model = ShearCell(prm, 20)
+    z = model.grid.centres / model.depth
+    y = model.join(z, np.full(20, 0.5))
+    fq = model.face_quantities(y)
+    assert np.allclose(fq.stress, fq.stress[0], rtol=1e-13)
+    assert np.abs(model.rhs(0.0, y)[0::2]).max() < 1e-9 * model.a_u * fq.stress[0]
+
+
+def test_stress_is_odd_in_the_shear_rate():
+    model = ShearCell(paper_parameters(0.8, 2.5), 10)
+    y = random_state(model, 6)
+    y_neg = y.copy()
+    y_neg[0::2] *= -1.0
+    # the top wall moves at +1, so compare interior faces only
+    t1 = model.face_quantities(y).stress[1:-1]
+    t2 = model.face_quantities(y_neg).stress[1:-1]
+    assert np.allclose(t1, -t2, rtol=1e-14, atol=0)
+
+
+def test_initial_states_have_exact_mean():
+    model = ShearCell(paper_parameters(), 37)
+    for kind in ("graded", "inverse", "mixed"):
+        for pbar in (0.5, 0.31, 0.9):
+            _, phi = model.split(model.initial_state(kind, pbar))
+            assert abs(phi.mean() - pbar) < 1e-15
+            assert phi.min() >= 0.0 and phi.max() <= 1.0
+    _, phi = model.split(model.initial_state("graded", 0.5))
+    assert phi[-1] == 1.0 and phi[0] == 0.0  # small grains on top
+    _, phi = model.split(model.initial_state(lambda zh: 0.2 + 0.1 * zh))
+    assert np.allclose(phi, 0.2 + 0.1 * model.grid.centres / model.depth)
+
+
+@pytest.mark.parametrize("bad", ["layered", np.zeros(5), np.full(37, 1.5)])
+def test_bad_initial_state_raises(bad):
+    model = ShearCell(paper_parameters(), 37)
+    with pytest.raises(ValueError):
+        model.initial_state(bad)
+
+
+def test_bad_grid_raises():
+    with pytest.raises(ValueError, match="n_cells"):
+        ShearCell(paper_parameters(), 1)
+    with pytest.raises(ValueError, match="stress_regularisation"):
+        ShearCell(paper_parameters(), 10, stress_regularisation=-1.0)
+
+
+def test_stress_regularisation_is_negligible_in_steady_shear():
+    # At I >= 1e-3 (the smallest steady I of the paper's runs) the regularised stress
+    # differs from the bare law by (I_reg / I)^2 / 2.
+    prm = paper_parameters(0.8, 2.5)
+    bare = ShearCell(prm, 20, stress_regularisation=0.0)
+    reg = ShearCell(prm, 20)
+    y = bare.join(np.linspace(0.05, 0.95, 20), np.full(20, 0.5))
+    t0, t1 = bare.face_quantities(y).stress, reg.face_quantities(y).stress
+    assert bare.face_quantities(y).inertial.min() > 1e-4
+    assert np.abs(t1 / t0 - 1).max() < 1e-12
