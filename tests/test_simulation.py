@@ -83,7 +83,7 @@ def test_transient_two_layer_shear_rate_ratio_is_the_size_ratio():
     assert g_small / g_large == pytest.approx(2.5, rel=1e-3)
 
 
-@pytest.mark.parametrize("mu0,R", [(0.8, 2.5), (1.6, 2.5)])
+@pytest.mark.parametrize("mu0,R", PAPER_RUNS)
 def test_concentration_is_bounded_on_fine_enough_grids(mu0, R):
     ds = cached_run(mu0, R)
     s = summary_of(ds)

@@ -79,6 +79,20 @@ def test_killed_sweep_loses_and_recomputes_nothing(tmp_path):
     assert not list(runs.glob(".*.tmp"))
 
 
+def test_study_runs_on_a_local_dask_cluster(tmp_path):
+    pytest.importorskip("dask.distributed")
+    from segen.study import run_many
+
+    f = tmp_path / "d.toml"
+    f.write_text(MINI.replace("check_cells = 48\n", ""))
+    study = load_study(f)
+    rows = run_many(study.runs, tmp_path / "runs", dask="local")
+    assert [r["mu0"] for r in rows] == [0.5, 0.8]
+    assert len(list((tmp_path / "runs").glob("*.nc"))) == 2
+    again = run_many(study.runs, tmp_path / "runs", dask="local")  # resumes: nothing to do
+    assert [r["E_gp"] for r in again] == [r["E_gp"] for r in rows]
+
+
 def test_power_law_fit_recovers_exponent_and_ci():
     rng = np.random.default_rng(0)
     x = np.logspace(-6, -3, 30)

@@ -17,9 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from .io import atomic_write_text, load
 from .parameters import Parameters
+from .rheology import regularisation_constants
 from .steady import steady_state
 from .study import PowerLawFit, Study, fit_power_law
 
@@ -163,7 +165,8 @@ _CAPTIONS = {
 }
 
 
-def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit]) -> str:
+def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
+                      I1: float) -> str:
     """Point-by-point comparison with the paper's claims, verdicts computed from runs."""
     n = len(rows)
     phased = [r for r in rows if r["phase_time"] is not None]
@@ -175,6 +178,8 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit]) 
     ratios = [r["gpe_equilibrium_time"] / r["ke_equilibrium_time"] for r in rows
               if r["gpe_equilibrium_time"] and r["ke_equilibrium_time"]]
     ws = np.array([r["wall_stress"] for r in rows])
+    deep = [r for r in rows if r["mu0"] >= 0.8]
+    i_deep = max((r["inertial_max"] for r in deep), default=float("nan"))
     kpart = np.array([1.0 - r["E_gp_fraction"] for r in rows])
     f_s, f_t = fits["Ri_vs_Pe_sr"], fits["Ri_vs_Pe_sr_tangent"]
     half_in = lambda f: f.exponent_ci[0] <= -0.5 <= f.exponent_ci[1]  # noqa: E731
@@ -198,7 +203,8 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit]) 
     ))
     items.append((
         "Ri ~ Pe_sr^(-1/2)",
-        "exponent consistent with -1/2" if half_in(f_s) else "exponent differs from -1/2",
+        (f"consistent: -1/2 is inside the 95 % CI; best fit {f_s.exponent:.2f}" if half_in(f_s)
+         else f"does not match: best fit {f_s.exponent:.2f}, -1/2 outside the 95 % CI"),
         f"secant Sc: {_fit_text(f_s)}; tangent Sc: {_fit_text(f_t)}",
     ))
     items.append((
@@ -207,32 +213,45 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit]) 
         f"our Pe_sr spans {psr.min():.2g} .. {psr.max():.2g} (secant) and {psr_t.min():.2g} .. "
         f"{psr_t.max():.2g} (tangent), because Sc = nu_g/D0 = {Sc.min():.2g} .. {Sc.max():.2g}: "
         "in a dense flow the granular viscosity mu p/(rho Phi gammadot) exceeds the diffusivity "
-        "cA gammadot dbar^2 by 1/(cA I^2) ~ 1e4-1e7, so Pe_sr = Pe/Sc sits four to six decades "
+        "cA gammadot dbar^2 by mubar/(Phi cA I^2) ~ 1e4-1e7, so Pe_sr = Pe/Sc sits four to six "
+        "decades "
         "below Pe. The paper's range would need Sc < 1, which no definition built from the "
         "paper's own laws gives; we report the comparison rather than tune Sc",
     ))
+    order = np.argsort(pe)
+    monotone = bool(np.all(np.diff(M[order]) < 0))
+    logistic = 4.0 / pe * np.tanh(pe / 4.0)
+    m_ok = monotone and M[i_lo] > 0.95 and M[i_hi] < 0.1
     items.append((
         "M from about 0.99 at Pe ~ 1 down to about 0.05 at Pe ~ 1e2",
-        "matches in trend" ,
+        "matches" if m_ok else ("matches in trend" if monotone else "does not match"),
         f"M = {M[i_lo]:.3f} at the smallest Pe = {pe[i_lo]:.3g} and M = {M[i_hi]:.3f} at the "
-        f"largest Pe = {pe[i_hi]:.3g}; M falls monotonically with Pe (fit "
-        f"{_fit_text(fits['M_vs_Pe'])}). Our Pe range ({pe.min():.2g} .. {pe.max():.3g}) is set "
-        "by h, R and cB/cA, so the ends differ from the paper's round numbers",
+        f"largest Pe = {pe[i_hi]:.3g}; M {'falls monotonically' if monotone else 'is not monotone'}"
+        f" with Pe. With Pe built on S(phibar), M follows the exact cE = 0 curve "
+        f"(4/Pe) tanh(Pe/4) to within {np.abs(M - logistic).max():.3f} in every run, so Pe alone "
+        "sets the mixing state, as the paper says; a power law fits it poorly "
+        f"({_fit_text(fits['M_vs_Pe'])})",
     ))
+    rho_s = float(stats.spearmanr(psr, kpart)[0])
+    k_hi = float(kpart[int(np.argmax(psr))])
     items.append((
         "Energy partition: KE much smaller than GPE at low Pe_sr, comparable or larger at high",
-        "partly" if kpart.max() < 0.5 else "matches",
-        f"E_k/E_me ranges {kpart.min():.3f} .. {kpart.max():.3f}; the KE share grows with "
-        "Pe_sr (small R and large mu0 give a weakly segregated layer whose GPE stays near 1/4 "
-        "while Fr^2 = u0^2/(g h) shrinks with h)",
+        "matches" if rho_s > 0.5 and k_hi >= 0.5 else ("partly" if rho_s > 0 else "does not match"),
+        f"E_k/E_me ranges {kpart.min():.3f} .. {kpart.max():.3f} and grows with Pe_sr (Spearman "
+        f"rank correlation {rho_s:.2f}); at the largest Pe_sr it is {k_hi:.3f}. The KE share is "
+        "smallest for deep layers (large mu0: Fr^2 = u0^2/(g h) small) with small R (weak "
+        "segregation, GPE near its mixed value 1/4)",
     ))
     items.append((
         "What mu0 does",
         "explained",
         f"with the plate velocity imposed the steady wall friction tau/p0 is "
         f"{ws.min():.3f} .. {ws.max():.3f} in all runs, never mu0: mu0 only sets the depth "
-        "h = (mu0/mu1 - 1) p0/(rho Phi g). For mu0 >= 0.8 the whole layer sits below I1 "
-        "(I ~ 1e-3), on the regularised branch of mu(I), so E_k and Ri depend on alpha",
+        "h = (mu0/mu1 - 1) p0/(rho Phi g). "
+        + (f"For mu0 >= 0.8 the whole layer sits below I1 = {I1:.3g} (largest steady I "
+           f"{i_deep:.2g}), on the regularised branch of mu(I), so E_k and Ri there depend on "
+           "alpha" if deep and i_deep <= I1 else
+           f"For mu0 >= 0.8 the largest steady I is {i_deep:.2g}"),
     ))
     table = _table(["paper's claim", "verdict", "what the runs show"],
                    [[a, b, c] for a, b, c in items])
@@ -311,7 +330,8 @@ def write_report(study: Study, rows: list[dict[str, Any]], check_rows: list[dict
                f"- Ri vs Pe_sr (tangent Sc): {_fit_text(fits['Ri_vs_Pe_sr_tangent'])}",
                f"- M vs Pe: {_fit_text(fits['M_vs_Pe'])}", ""]
     if study.kind == "paper" and fits:
-        md += ["## Comparison with the paper", "", _paper_comparison(rows, fits), ""]
+        I1 = regularisation_constants(study.runs[0].parameters.rheology).I1
+        md += ["## Comparison with the paper", "", _paper_comparison(rows, fits, I1), ""]
     if figs:
         md += ["## Figures", ""]
         for stem, cap in figs:

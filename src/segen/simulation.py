@@ -276,6 +276,7 @@ def _dataset(model: ShearCell, res: Integration, initial: Any, steady_tol: float
         )
     ds = xr.Dataset(v, coords=coords)
     mass0, mass1 = float(np.sum(phi[0])), float(np.sum(phi[-1]))
+    fq_end = model.face_quantities(res.y[-1])
     phase = res.crossings.get("phase", [])
     Egp, Ek, Eks = (float(x) for x in E[-1])
     summary: dict[str, Any] = {
@@ -318,7 +319,9 @@ def _dataset(model: ShearCell, res: Integration, initial: Any, steady_tol: float
         "budget_residual_gp": float(ds["budget_residual_gp"].values[-1]),
         "budget_residual_k": float(ds["budget_residual_k"].values[-1]),
         "budget_residual_ks": float(ds["budget_residual_ks"].values[-1]),
-        "wall_stress": float(model.face_quantities(res.y[-1]).stress[-1] / prm.cell.p0),
+        "wall_stress": float(fq_end.stress[-1] / prm.cell.p0),
+        "inertial_min": float(np.nanmin(fq_end.inertial[1:-1])),
+        "inertial_max": float(np.nanmax(fq_end.inertial[1:-1])),
         "phi_min": float(phi.min()),
         "phi_max": float(phi.max()),
         "cell_peclet": model.cell_peclet(),

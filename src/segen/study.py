@@ -64,7 +64,7 @@ SUMMARY_COLUMNS = (
     "mu0", "size_ratio", "n_cells", "h", "Pe", "Sc", "Sc_tangent", "Pe_sr", "Pe_sr_tangent",
     "Fr", "Ri", "E_gp", "E_k", "E_k_species", "E_gp_fraction", "M", "phase_time",
     "ke_equilibrium_time", "gpe_equilibrium_time", "budget_residual_gp", "budget_residual_k",
-    "mass_error", "wall_stress", "steady", "status", "t_end", "t_end_s", "n_steps", "nfev",
+    "mass_error", "wall_stress", "inertial_min", "inertial_max", "steady", "status", "t_end", "t_end_s", "n_steps", "nfev",
     "wall_time_s",
 )
 
@@ -175,7 +175,11 @@ def _finished(spec: RunSpec, path: Path) -> dict[str, Any] | None:
         if parameters_of(ds) != spec.parameters or ds.sizes["z"] != spec.n_cells:
             log.warning("%s holds another run: recomputing", path)
             return None
-        return summary_of(ds)
+        summary = summary_of(ds)
+        if not set(SUMMARY_COLUMNS) <= set(summary):
+            log.warning("%s was written by an older segen: recomputing", path)
+            return None
+        return summary
     except Exception as e:  # a damaged file is recomputed, never trusted
         log.warning("cannot read %s (%s): recomputing", path, e)
         return None
