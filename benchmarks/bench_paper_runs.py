@@ -6,9 +6,12 @@ regularisation of the stress) to the same final time, at the same tolerances:
 * plain:  ``scipy.integrate.solve_ivp(method="BDF")`` with a numpy right-hand side
           written from the public vectorised laws and a finite-difference Jacobian
           with the banded sparsity pattern;
-* segen:  :func:`segen.solver.integrate` on :class:`segen.model.ShearCell`
-          (compiled face kernel, analytic banded Jacobian), without the energetics
-          quadrature and without building the Dataset.
+* model:  :func:`segen.solver.integrate` with scipy's BDF on
+          :class:`segen.model.ShearCell` (compiled face kernel, analytic sparse Jacobian);
+* segen:  the same with :class:`segen.bdf.BandedBDF` (scipy's BDF algorithm with
+          compiled banded linear algebra), segen's default.
+
+Neither of the last two includes the energetics quadrature or the Dataset.
 
 Each is timed ``--repeat`` times per run and the median kept; per-run ratios and the
 totals are printed side by side, with the largest difference of the final E_gp as a
@@ -77,36 +80,43 @@ def main() -> None:
     atol = args.rtol * 1e-2
     print(f"18 paper runs, {args.cells} cells, BDF rtol = {args.rtol:g}, atol = {atol:g}, "
           f"th = 0 .. {args.t_end:g}, median of {args.repeat} (wall seconds)")
-    print(f"{'mu0':>5} {'R':>5} {'plain [s]':>10} {'segen [s]':>10} {'ratio':>7} "
-          f"{'nfev plain':>11} {'nfev segen':>11} {'|dE_gp|':>9}")
-    tp_all, ts_all, ratios, worst = 0.0, 0.0, [], 0.0
+    print(f"{'mu0':>5} {'R':>5} {'plain [s]':>10} {'model [s]':>10} {'segen [s]':>10} "
+          f"{'ratio':>7} {'nfev plain':>11} {'nfev segen':>11} {'|dE_gp|':>9}")
+    tp_all, tm_all, ts_all, ratios, worst = 0.0, 0.0, 0.0, [], 0.0
     model0 = ShearCell(paper_parameters(), args.cells)  # compile the kernels once
-    integrate(model0.rhs, model0.initial_state(), t_max=1.0, jac=model0.jacobian)
+    integrate(model0.rhs, model0.initial_state(), t_max=1.0, method="BandedBDF",
+              jac_banded=model0.jacobian_banded, bandwidth=model0.bandwidth)
     for mu0, R in PAPER_RUNS:
         model = ShearCell(paper_parameters(mu0, R), args.cells)
         y0 = model.initial_state()
         rhs = plain_rhs(model)
-        tp, ts = [], []
+        tp, tm, ts = [], [], []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             a = solve_ivp(rhs, (0.0, args.t_end), y0, method="BDF", rtol=args.rtol, atol=atol,
                           jac_sparsity=model.jacobian_sparsity())
             tp.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
+            integrate(model.rhs, y0, t_max=args.t_end, rtol=args.rtol, atol=atol,
+                      method="BDF", jac=model.jacobian)
+            tm.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
             b = integrate(model.rhs, y0, t_max=args.t_end, rtol=args.rtol, atol=atol,
-                          jac=model.jacobian)
+                          method="BandedBDF", jac_banded=model.jacobian_banded,
+                          bandwidth=model.bandwidth)
             ts.append(time.perf_counter() - t0)
         if not a.success:
             raise SystemExit(f"plain solver failed for mu0 = {mu0}, R = {R}: {a.message}")
         dE = abs(float(energies(model, a.y[:, -1])[0] - energies(model, b.y[-1])[0]))
         worst = max(worst, dE)
-        mp, ms = statistics.median(tp), statistics.median(ts)
-        tp_all, ts_all = tp_all + mp, ts_all + ms
+        mp, mm, ms = statistics.median(tp), statistics.median(tm), statistics.median(ts)
+        tp_all, tm_all, ts_all = tp_all + mp, tm_all + mm, ts_all + ms
         ratios.append(mp / ms)
-        print(f"{mu0:5g} {R:5g} {mp:10.3f} {ms:10.3f} {mp / ms:7.2f} {a.nfev:11d} {b.nfev:11d} "
-              f"{dE:9.1e}")
-    print(f"{'total':>11} {tp_all:10.2f} {ts_all:10.2f} {tp_all / ts_all:7.2f}   "
-          f"median ratio {statistics.median(ratios):.2f}; largest |dE_gp| {worst:.1e}")
+        print(f"{mu0:5g} {R:5g} {mp:10.3f} {mm:10.3f} {ms:10.3f} {mp / ms:7.2f} {a.nfev:11d} "
+              f"{b.nfev:11d} {dE:9.1e}")
+    print(f"{'total':>11} {tp_all:10.2f} {tm_all:10.2f} {ts_all:10.2f} {tp_all / ts_all:7.2f}"
+          f"   median plain/segen ratio {statistics.median(ratios):.2f}; "
+          f"largest |dE_gp| {worst:.1e}")
 
 
 if __name__ == "__main__":

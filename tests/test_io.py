@@ -21,7 +21,7 @@ def test_round_trip_rebuilds_equal_parameters_and_data(tmp_path):
         np.testing.assert_array_equal(back[name].values, ds[name].values)
         assert back[name].attrs["units"] == ds[name].attrs["units"]
     assert back.attrs["segen_version"] == ds.attrs["segen_version"]
-    assert json.loads(back.attrs["solver"])["method"] == "BDF"
+    assert json.loads(back.attrs["solver"])["method"] == "BandedBDF"
     assert not list(tmp_path.glob("sub/.*.tmp"))
 
 

@@ -96,8 +96,21 @@ def test_coarse_grid_warns():
         simulate(paper_parameters(1.6, 2.5), n_cells=40, t_max=1e-3)
 
 
+def test_banded_bdf_follows_scipy_bdf():
+    # Same algorithm: the steps differ only through round-off in the two LU codes.
+    a = summary_of(cached_run(0.8, 2.5, 100))
+    b = summary_of(cached_run(0.8, 2.5, 100, method="BDF"))
+    assert a["method"] == "BandedBDF"
+    for k in ("n_steps", "nfev"):
+        assert a[k] == pytest.approx(b[k], rel=0.02), k
+    for k in ("njev", "nlu"):  # discrete events (Newton failures): looser
+        assert a[k] == pytest.approx(b[k], rel=0.1), k
+    for k in ("E_gp", "E_k", "M", "phase_time"):
+        assert a[k] == pytest.approx(b[k], rel=1e-7), k
+
+
 def test_two_integrators_agree_within_tolerance():
-    a = summary_of(cached_run(0.8, 2.5, 100, method="BDF"))
+    a = summary_of(cached_run(0.8, 2.5, 100))
     b = summary_of(cached_run(0.8, 2.5, 100, method="Radau"))
     for k in ("E_gp", "E_k", "M"):
         assert a[k] == pytest.approx(b[k], rel=1e-6)

@@ -11,7 +11,7 @@ def decay(t, y):
     return -np.array([1.0, 3.0]) * y
 
 
-@pytest.mark.parametrize("method", ["BDF", "Radau", "LSODA"])
+@pytest.mark.parametrize("method", ["BandedBDF", "BDF", "Radau", "LSODA"])
 def test_outputs_and_quadrature_match_exact_solutions(method):
     jac = sp.csc_matrix(np.diag([-1.0, -3.0]))
     res = integrate(

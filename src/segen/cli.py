@@ -72,8 +72,9 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pressure", choices=("constant", "lithostatic"))
     p.add_argument("--top", choices=("velocity", "stress"), help="top boundary condition")
     p.add_argument("--rheology", choices=REGULARISATIONS, help="mu(I) regularisation choice")
-    p.add_argument("--method", choices=("BDF", "Radau", "LSODA"),
-                   help="stiff integrator (default BDF)")
+    p.add_argument("--method", choices=("BandedBDF", "BDF", "Radau", "LSODA"),
+                   help="stiff integrator (default BandedBDF: scipy's BDF algorithm with "
+                   "compiled banded linear algebra)")
     p.add_argument("--rtol", type=_float, help="relative tolerance (default 1e-8)")
     p.add_argument("--atol", type=_float, help="absolute tolerance (default rtol/100)")
     p.add_argument("--steady-tol", type=_float, help="accuracy wanted of the steady fields "

@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -138,8 +137,6 @@ class ShearCell:
         self._sqrt_p_rho = np.sqrt(self.pressure / m.grain_density)
         self._stress_top = c.mu0 * c.p0
         self._jac_pattern = self._band_pattern()
-        self._spacing = np.full(self.n_cells + 1, self.grid.dz)
-        self._spacing[0] = self._spacing[-1] = 0.5 * self.grid.dz
         # Arguments of the compiled face kernel (few, to keep the call cheap): scalars,
         # face pressures, constants of the laws.
         cl = parameters.closures
@@ -215,18 +212,9 @@ class ShearCell:
     # --- face quantities ----------------------------------------------------------
     def face_quantities(self, y: ArrayLike) -> FaceQuantities:
         """Stresses and fluxes at all faces for the state ``y`` (SI units)."""
-        fq, _ = self._faces(np.asarray(y, dtype=float), derivatives=False)
-        return fq
-
-    def _faces(self, y: FloatArray, derivatives: bool) -> tuple[FaceQuantities, dict[str, Any]]:
-        out = _face_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args, derivatives)
+        out = _face_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args, False)
         gd, phif, dphi, inert, tau, du, f, D, seg, dif = out[:10]
-        fq = FaceQuantities(gd, phif, dphi, self.pressure, inert, tau, du, f, D, seg, dif)
-        extra: dict[str, Any] = {}
-        if derivatives:
-            extra = dict(spacing=self._spacing, dtau_dgd=out[10], dtau_dphi=out[11],
-                         dF_dgd=out[12], dF_dphif=out[13], D=D)
-        return fq, extra
+        return FaceQuantities(gd, phif, dphi, self.pressure, inert, tau, du, f, D, seg, dif)
 
     # --- evolution ------------------------------------------------------------------
     def rhs(self, t: float, y: FloatArray) -> FloatArray:
@@ -238,66 +226,14 @@ class ShearCell:
         """
         return _rhs_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args)
 
-    def _face_derivatives(self, y: FloatArray) -> tuple[FloatArray, ...]:
-        """Derivatives of face stress and flux w.r.t. the left/right cell unknowns.
-
-        Returns arrays over the N + 1 faces: ``(tau_uL, tau_pL, tau_uR, tau_pR,
-        F_uL, F_pL, F_uR, F_pR)``, where L/R are the cells below/above the face and
-        u/p stand for uh/phi. Entries that refer to a wall are zero.
-        """
-        _, e = self._faces(y, derivatives=True)
-        N, dz, u0 = self.n_cells, self.grid.dz, self.u0
-        s = e["spacing"]
-        g_u = u0 / s  # d gd / d uh_right (= - d gd / d uh_left)
-        wL = np.full(N + 1, 0.5)  # d phi_f / d phi_left
-        wR = np.full(N + 1, 0.5)
-        wL[0], wR[0] = 0.0, 1.0  # bottom wall face: phi of cell 0 (its right)
-        wL[-1], wR[-1] = 1.0, 0.0  # top wall face: phi of cell N-1 (its left)
-        tau_uR = e["dtau_dgd"] * g_u
-        tau_uL = -tau_uR.copy()
-        tau_uL[0] = 0.0  # no cell below the bottom wall
-        tau_uR[-1] = 0.0  # no cell above the top wall
-        tau_pL = e["dtau_dphi"] * wL
-        tau_pR = e["dtau_dphi"] * wR
-        F_uR = e["dF_dgd"] * g_u
-        F_uL = -F_uR.copy()
-        F_pL = e["dF_dphif"] * 0.5 - e["D"] / dz
-        F_pR = e["dF_dphif"] * 0.5 + e["D"] / dz
-        for a in (F_uL, F_uR, F_pL, F_pR):
-            a[0] = a[-1] = 0.0  # walls carry zero total flux
-        return tau_uL, tau_pL, tau_uR, tau_pR, F_uL, F_pL, F_uR, F_pR
-
     def jacobian_banded(self, t: float, y: FloatArray) -> FloatArray:
-        """Jacobian in LAPACK banded storage ``ab[u + i - j, j] = J[i, j]``, shape (7, 2N)."""
-        N = self.n_cells
-        tau_uL, tau_pL, tau_uR, tau_pR, F_uL, F_pL, F_uR, F_pR = self._face_derivatives(y)
-        au, ap = self.a_u / self.grid.dz, self.a_phi / self.grid.dz
-        lo, up = self.bandwidth
-        ab = np.zeros((lo + up + 1, 2 * N))
-        j = np.arange(N)
-        # Row of cell j: a [G_{j+1} - G_j]; face j+1 has cell j on its left, j+1 on its
-        # right; face j has j-1 on its left and j on its right.
-        blocks = (
-            # (row offset, column offset in cells, column field, values)
-            (0, 0, 0, au * (tau_uL[1:] - tau_uR[:-1])),
-            (0, 0, 1, au * (tau_pL[1:] - tau_pR[:-1])),
-            (0, 1, 0, au * tau_uR[1:]),
-            (0, 1, 1, au * tau_pR[1:]),
-            (0, -1, 0, -au * tau_uL[:-1]),
-            (0, -1, 1, -au * tau_pL[:-1]),
-            (1, 0, 0, ap * (F_uL[1:] - F_uR[:-1])),
-            (1, 0, 1, ap * (F_pL[1:] - F_pR[:-1])),
-            (1, 1, 0, ap * F_uR[1:]),
-            (1, 1, 1, ap * F_pR[1:]),
-            (1, -1, 0, -ap * F_uL[:-1]),
-            (1, -1, 1, -ap * F_pL[:-1]),
-        )
-        for r, dc, fc, vals in blocks:
-            rows = 2 * j + r
-            cols = 2 * (j + dc) + fc
-            ok = (cols >= 0) & (cols < 2 * N)
-            ab[up + rows[ok] - cols[ok], cols[ok]] += vals[ok]
-        return ab
+        """Jacobian in LAPACK banded storage ``ab[u + i - j, j] = J[i, j]``, shape (7, 2N).
+
+        Assembled as the divergence of the derivatives of the face stress and flux with
+        respect to the unknowns of the two cells beside each face
+        (:func:`_jacobian_kernel`).
+        """
+        return _jacobian_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args)
 
     def _band_pattern(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         n = self.n_unknowns
@@ -439,3 +375,55 @@ def _rhs_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst):
         dy[2 * j] = a_u * (tau[j + 1] - tau[j]) / dz
         dy[2 * j + 1] = a_phi * ((seg[j + 1] + dif[j + 1]) - (seg[j] + dif[j])) / dz
     return dy
+
+
+@njit(cache=True)
+def _jacobian_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst):
+    """Banded Jacobian (3 sub-, 3 super-diagonals) from the face derivatives.
+
+    Face k lies between cell k - 1 (L, below) and cell k (R, above). For each face the
+    stress and flux depend on (uh, phi) of L and R through the shear rate
+    ``gd = u0 (uh_R - uh_L) / spacing`` and ``phi_f``, ``dphi/dz``. Row j of the
+    Jacobian is ``a [dG_{j+1} - dG_j] / dz``. Wall faces have one neighbour; the
+    wall fluxes are zero.
+    """
+    out = _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, True)
+    D, dtau_dgd, dtau_dphi, dF_dgd, dF_dphif = out[7], out[10], out[11], out[12], out[13]
+    N = y.size // 2
+    u0, dz, a_u, a_phi = scalars[2], scalars[3], scalars[7], scalars[8]
+    au, ap = a_u / dz, a_phi / dz
+    up = 3
+    ab = np.zeros((7, 2 * N))
+    for k in range(N + 1):
+        spacing = 0.5 * dz if (k == 0 or k == N) else dz
+        g_u = u0 / spacing
+        # d(face quantity)/d(unknown) for the L (k-1) and R (k) cells
+        if k == 0:
+            wL, wR = 0.0, 1.0
+        elif k == N:
+            wL, wR = 1.0, 0.0
+        else:
+            wL, wR = 0.5, 0.5
+        t_uR = dtau_dgd[k] * g_u if k < N else 0.0
+        t_uL = -dtau_dgd[k] * g_u if k > 0 else 0.0
+        t_pL, t_pR = dtau_dphi[k] * wL, dtau_dphi[k] * wR
+        wall = k == 0 or k == N
+        F_uR = 0.0 if wall else dF_dgd[k] * g_u
+        F_uL = -F_uR
+        F_pL = 0.0 if wall else dF_dphif[k] * 0.5 - D[k] / dz
+        F_pR = 0.0 if wall else dF_dphif[k] * 0.5 + D[k] / dz
+        # face k enters row k - 1 (cell below) with +, row k (cell above) with -
+        for cell, sign in ((k - 1, 1.0), (k, -1.0)):
+            if cell < 0 or cell >= N:
+                continue
+            ru, rp = 2 * cell, 2 * cell + 1
+            for col_cell, tu, tp, fu, fp in ((k - 1, t_uL, t_pL, F_uL, F_pL),
+                                             (k, t_uR, t_pR, F_uR, F_pR)):
+                if col_cell < 0 or col_cell >= N:
+                    continue
+                cu, cp = 2 * col_cell, 2 * col_cell + 1
+                ab[up + ru - cu, cu] += sign * au * tu
+                ab[up + ru - cp, cp] += sign * au * tp
+                ab[up + rp - cu, cu] += sign * ap * fu
+                ab[up + rp - cp, cp] += sign * ap * fp
+    return ab

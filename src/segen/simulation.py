@@ -109,7 +109,7 @@ def simulate(
     *,
     n_cells: int = DEFAULT_CELLS,
     initial: str | ArrayLike | Callable[[np.ndarray], ArrayLike] = "graded",
-    method: str = "BDF",
+    method: str = "BandedBDF",
     rtol: float = 1e-8,
     atol: float | None = None,
     steady_tol: float = 1e-9,
@@ -129,8 +129,9 @@ def simulate(
         Number of finite-volume cells N.
     initial : str, array_like or callable
         Initial concentration (see :meth:`ShearCell.initial_state`); velocity at rest.
-    method : {"BDF", "Radau", "LSODA"}
-        Stiff integrator.
+    method : {"BandedBDF", "BDF", "Radau", "LSODA"}
+        Stiff integrator: :class:`segen.bdf.BandedBDF` (default; scipy's BDF algorithm,
+        step for step, with compiled banded linear algebra) or one of scipy's.
     rtol, atol : float
         Integrator tolerances (``atol`` defaults to ``rtol / 100``) [1].
     steady_tol : float

@@ -27,11 +27,13 @@ from numpy.typing import NDArray
 from scipy.integrate import BDF, LSODA, Radau
 from scipy.optimize import brentq
 
+from .bdf import BandedBDF
+
 __all__ = ["integrate", "Integration", "SignChange", "SolverError", "METHODS"]
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
-METHODS = {"BDF": BDF, "Radau": Radau, "LSODA": LSODA}
+METHODS: dict[str, Any] = {"BandedBDF": BandedBDF, "BDF": BDF, "Radau": Radau, "LSODA": LSODA}
 
 # Step quadrature: 4-point Gauss-Lobatto on [0, 1] (exact to degree 5, the highest
 # order of BDF's dense output). Its end points are the step's end states, so each
@@ -137,14 +139,15 @@ def integrate(
     output_times : sequence of float
         Times at which the state is recorded (beyond the stop are dropped); ``t = 0``
         and the final time are always recorded.
-    method : {"BDF", "Radau", "LSODA"}
-        scipy integrator.
+    method : {"BDF", "Radau", "LSODA", "BandedBDF"}
+        scipy integrator, or :class:`segen.bdf.BandedBDF` (needs ``jac_banded``).
     rtol, atol : float
         Tolerances passed to the integrator.
     jac : callable, optional
         Sparse (or dense) Jacobian, for BDF and Radau.
     jac_banded : callable, optional
-        Jacobian in LAPACK banded storage with ``bandwidth = (lower, upper)``, for LSODA.
+        Jacobian in LAPACK banded storage with ``bandwidth = (lower, upper)``, for LSODA
+        and BandedBDF.
     first_step : float, optional
         Initial step.
     steady : callable, optional
@@ -174,6 +177,8 @@ def integrate(
     if method == "LSODA":
         if jac_banded is not None and bandwidth is not None:
             opts.update(jac=jac_banded, lband=bandwidth[0], uband=bandwidth[1])
+    elif method == "BandedBDF":
+        opts.update(jac=jac_banded, bandwidth=bandwidth)
     elif jac is not None:
         opts["jac"] = jac
     solver = METHODS[method](fun, 0.0, y0, t_max, **opts)

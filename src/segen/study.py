@@ -64,8 +64,8 @@ SUMMARY_COLUMNS = (
     "mu0", "size_ratio", "n_cells", "h", "Pe", "Sc", "Sc_tangent", "Pe_sr", "Pe_sr_tangent",
     "Fr", "Ri", "E_gp", "E_k", "E_k_species", "E_gp_fraction", "M", "phase_time",
     "ke_equilibrium_time", "gpe_equilibrium_time", "budget_residual_gp", "budget_residual_k",
-    "mass_error", "wall_stress", "inertial_min", "inertial_max", "steady", "status", "t_end", "t_end_s", "n_steps", "nfev",
-    "wall_time_s",
+    "mass_error", "wall_stress", "inertial_min", "inertial_max", "steady", "status", "t_end",
+    "t_end_s", "n_steps", "nfev", "wall_time_s",
 )
 
 
