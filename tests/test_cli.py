@@ -78,6 +78,11 @@ def test_bad_config_content(tmp_path):
     cfg.write_text("[cell\n")
     r = segen("run", "--config", str(cfg))
     assert r.returncode == 2 and "TOML" in r.stderr
+    for text, word in (('[run]\nrtol = "x"\n', "rtol"), ("material = 5\n", "material"),
+                       ("[run]\ncells = 2.7\n", "n_cells")):
+        cfg.write_text(text)
+        r = segen("run", "--config", str(cfg))
+        assert r.returncode == 2 and word in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_solver_failure_is_one_line(monkeypatch, capsys):

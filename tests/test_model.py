@@ -140,3 +140,17 @@ def test_stress_regularisation_is_negligible_in_steady_shear():
     t0, t1 = bare.face_quantities(y).stress, reg.face_quantities(y).stress
     assert bare.face_quantities(y).inertial.min() > 1e-4
     assert np.abs(t1 / t0 - 1).max() < 1e-12
+
+
+def test_jacobian_at_rest_with_the_start_regularisation():
+    # Faces at rest (I << I_reg) use the regularised branch d tau/dI = mubar(I_reg) p / I_reg;
+    # a large I_reg makes it resolvable by finite differences.
+    model = ShearCell(paper_parameters(0.8, 2.5), 12, stress_regularisation=1e-3)
+    rng = np.random.default_rng(7)
+    uh = np.r_[np.zeros(6), np.sort(rng.uniform(0.0, 1.0, 6))]
+    y = model.join(uh, rng.uniform(0.1, 0.9, 12))
+    assert model.face_quantities(y).inertial[1:6].max() == 0.0  # faces at rest
+    J = model.jacobian(0.0, y).toarray()
+    Jfd = fd_jacobian(model, y, eps=1e-9)
+    scale = np.abs(Jfd).max(axis=1, keepdims=True)
+    assert np.all(np.abs(J - Jfd) <= 1e-5 * scale)

@@ -169,3 +169,12 @@ def test_dataset_is_self_describing():
 def test_bad_options_raise(bad):
     with pytest.raises(ValueError):
         simulate(paper_parameters(), n_cells=40, **bad)
+
+
+def test_steady_criterion_meets_its_tolerance():
+    # Continuing far beyond the stop changes the fields by less than steady_tol.
+    a = cached_run(1.6, 2.5)
+    b = cached_run(1.6, 2.5, steady_tol=1e-13)
+    assert summary_of(b)["t_end"] > 5 * summary_of(a)["t_end"]
+    assert np.abs(a.phi.values[-1] - b.phi.values[-1]).max() <= 1e-9
+    assert np.abs(a.u.values[-1] - b.u.values[-1]).max() / 0.2 <= 1e-9

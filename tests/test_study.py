@@ -55,6 +55,44 @@ def test_mini_study_end_to_end(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.nc")} == stamps
 
 
+def test_changed_options_are_recomputed_and_failures_reported(tmp_path, monkeypatch):
+    import segen.simulation as simulation
+    from segen.solver import SolverError
+    from segen.study import StudyError
+
+    f = tmp_path / "s.toml"
+    f.write_text(MINI.replace("check_cells = 48\n", ""))
+    out = tmp_path / "out"
+    run_study(load_study(f), out, jobs=1)
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.nc")}
+    # another tolerance: the finished files do not answer the new question
+    f.write_text(MINI.replace("check_cells = 48\n", "").replace("rtol = 1e-6", "rtol = 1e-7"))
+    real = simulation.simulate
+
+    def flaky(prm, **kw):
+        if prm.cell.mu0 == 0.8:
+            raise SolverError("BDF failed at t = 3 (step size too small); try Radau", 3.0, "x")
+        return real(prm, **kw)
+
+    monkeypatch.setattr(simulation, "simulate", flaky)
+    with pytest.raises(StudyError, match="1 run"):
+        run_study(load_study(f), out, jobs=1)
+    after = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.nc")}
+    done = [n for n in after if n.startswith("mu0=0.5")]
+    assert done and after[done[0]] != stamps[done[0]]  # recomputed with the new rtol
+    with open(out / "summary.csv") as fh:
+        assert [r["mu0"] for r in csv.DictReader(fh)] == ["0.5"]
+
+
+def test_solver_error_survives_a_process_boundary():
+    import pickle
+
+    from segen.solver import SolverError
+
+    e = pickle.loads(pickle.dumps(SolverError("failed at t = 2", 2.0, "why")))
+    assert str(e) == "failed at t = 2" and e.t_reached == 2.0 and e.reason == "why"
+
+
 def test_killed_sweep_loses_and_recomputes_nothing(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text(MINI.replace('kind = "paper"', 'kind = "generic"').replace(
@@ -123,6 +161,10 @@ def test_paper_study_file_has_the_18_runs():
     ("[study]\nspeed = 1\n[[grid]]\nmu0 = 0.8\n", "speed"),
     ("[[grid]]\nwarp = [1]\n", "warp"),
     ("[[grid]]\nmu0 = [0.1]\n", "mu0"),
+    ("[study]\ncells = 2.5\n[[grid]]\nmu0 = 0.8\n", "cells"),
+    ("[study.run]\nfoo = 1\n[[grid]]\nmu0 = 0.8\n", "foo"),
+    ("[study.run]\nrtol = 'x'\n[[grid]]\nmu0 = 0.8\n", "rtol"),
+    ("[base]\ncell = 5\n[[grid]]\nmu0 = 0.8\n", "cell"),
 ])
 def test_bad_study_files(tmp_path, text, word):
     f = tmp_path / "bad.toml"

@@ -129,6 +129,9 @@ def run_config(
     unknown = set(config) - {"material", "rheology", "closures", "cell", "run"}
     if unknown:
         raise UsageError(f"unknown config table(s): {', '.join(sorted(unknown))}")
+    for g in ("material", "rheology", "closures", "cell", "run"):
+        if not isinstance(config.get(g, {}), dict):
+            raise UsageError(f"config: [{g}] must be a table")
     groups = {g: dict(config.get(g, {})) for g in ("material", "rheology", "closures", "cell")}
     run = dict(config.get("run", {}))
     bad = set(run) - set(RUN_KEYS)
@@ -147,6 +150,10 @@ def run_config(
             groups[g][f] = value
         elif flag in RUN_KEYS:
             run[flag] = value
+    from .simulation import check_run_options
+
+    check_run_options({("n_cells" if k == "cells" else k): v for k, v in run.items()
+                       if not (k == "initial" and v is None)})
     base = paper_parameters().to_dict()
     for g, vals in groups.items():
         base[g].update(vals)
@@ -264,6 +271,7 @@ def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``segen`` console script."""
     from .solver import SolverError
+    from .study import StudyError
 
     parser = _build_parser()
     with warnings.catch_warnings():
@@ -287,6 +295,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         except SolverError as e:
             print(f"segen: solver failed: {e}", file=sys.stderr)
+            return 1
+        except StudyError as e:
+            print(f"segen: {e}", file=sys.stderr)
             return 1
         except KeyboardInterrupt:
             print("segen: interrupted", file=sys.stderr)

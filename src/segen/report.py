@@ -35,14 +35,19 @@ def _key(r: dict[str, Any]) -> tuple[float, float]:
     return (float(r["mu0"]), float(r["size_ratio"]))
 
 
+def _run_of(slug: str) -> str:
+    """The run a slug names, without its resolution (pairs a run with its check)."""
+    return slug.rsplit("_N=", 1)[0]
+
+
 def resolution_check(
     rows: list[dict[str, Any]], check_rows: list[dict[str, Any]]
 ) -> list[dict[str, Any]]:
     """Per run: relative change of Ri and absolute change of M at the doubled resolution."""
-    by = {_key(r): r for r in check_rows}
+    by = {_run_of(r["slug"]): r for r in check_rows}
     out = []
     for r in rows:
-        c = by.get(_key(r))
+        c = by.get(_run_of(r["slug"]))
         if c is None:
             continue
         out.append({
@@ -57,7 +62,10 @@ def exact_check(specs: list[Parameters], rows: list[dict[str, Any]]) -> list[dic
     """Per run: integrated steady values against the semi-analytic steady state."""
     out = []
     for prm, r in zip(specs, rows, strict=True):
-        ss = steady_state(prm)
+        try:
+            ss = steady_state(prm)
+        except NotImplementedError:  # mixed constant/shear closures: no closed form
+            continue
         out.append({
             "mu0": r["mu0"], "size_ratio": r["size_ratio"],
             "dE_gp": r["E_gp"] - ss.E_gp, "dM": r["M"] - ss.M, "dRi_rel": r["Ri"] / ss.Ri - 1.0,
@@ -177,6 +185,8 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
     Sc = np.array([r["Sc"] for r in rows])
     ratios = [r["gpe_equilibrium_time"] / r["ke_equilibrium_time"] for r in rows
               if r["gpe_equilibrium_time"] and r["ke_equilibrium_time"]]
+    ke_t = [r["ke_equilibrium_time"] for r in rows if r["ke_equilibrium_time"]]
+    gpe_t = [r["gpe_equilibrium_time"] for r in rows if r["gpe_equilibrium_time"]]
     ws = np.array([r["wall_stress"] for r in rows])
     deep = [r for r in rows if r["mu0"] >= 0.8]
     i_deep = max((r["inertial_max"] for r in deep), default=float("nan"))
@@ -195,10 +205,8 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
     items.append((
         "KE reaches its equilibrium much faster than the GPE",
         "matches" if ratios and min(ratios) > 100 else "partly",
-        f"shear-friction balance (1 %) at th = {min(r['ke_equilibrium_time'] for r in rows):.2g}"
-        f" .. {max(r['ke_equilibrium_time'] for r in rows):.2g}; segregation-diffusion balance "
-        f"at th = {min(r['gpe_equilibrium_time'] or np.inf for r in rows):.3g} .. "
-        f"{max(r['gpe_equilibrium_time'] or 0 for r in rows):.3g}; ratio "
+        f"shear-friction balance (1 %) at th = {min(ke_t):.2g} .. {max(ke_t):.2g}; "
+        f"segregation-diffusion balance at th = {min(gpe_t):.3g} .. {max(gpe_t):.3g}; ratio "
         f"{min(ratios):.3g} .. {max(ratios):.3g}" if ratios else "not determined",
     ))
     items.append((
@@ -209,7 +217,8 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
     ))
     items.append((
         "over 0.4 <= Pe_sr <= 300",
-        "does not match" if psr.max() < 0.4 else "matches",
+        "does not match" if (psr.max() < 0.4 or psr.min() > 300) else
+        ("matches" if psr.min() <= 0.4 and psr.max() >= 300 else "partly"),
         f"our Pe_sr spans {psr.min():.2g} .. {psr.max():.2g} (secant) and {psr_t.min():.2g} .. "
         f"{psr_t.max():.2g} (tangent), because Sc = nu_g/D0 = {Sc.min():.2g} .. {Sc.max():.2g}: "
         "in a dense flow the granular viscosity mu p/(rho Phi gammadot) exceeds the diffusivity "
@@ -222,14 +231,17 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
     monotone = bool(np.all(np.diff(M[order]) < 0))
     logistic = 4.0 / pe * np.tanh(pe / 4.0)
     m_ok = monotone and M[i_lo] > 0.95 and M[i_hi] < 0.1
+    dev_abs = float(np.abs(M - logistic).max())
+    dev_rel = float((np.abs(M - logistic) / logistic).max())
     items.append((
         "M from about 0.99 at Pe ~ 1 down to about 0.05 at Pe ~ 1e2",
         "matches" if m_ok else ("matches in trend" if monotone else "does not match"),
         f"M = {M[i_lo]:.3f} at the smallest Pe = {pe[i_lo]:.3g} and M = {M[i_hi]:.3f} at the "
         f"largest Pe = {pe[i_hi]:.3g}; M {'falls monotonically' if monotone else 'is not monotone'}"
-        f" with Pe. With Pe built on S(phibar), M follows the exact cE = 0 curve "
-        f"(4/Pe) tanh(Pe/4) to within {np.abs(M - logistic).max():.3f} in every run, so Pe alone "
-        "sets the mixing state, as the paper says; a power law fits it poorly "
+        f" with Pe. With Pe built on S(phibar), M stays within {dev_abs:.3f} (at most "
+        f"{dev_rel:.0%} relative) of the exact cE = 0 curve (4/Pe) tanh(Pe/4): Pe sets the "
+        "mixing state to that accuracy, the size ratio acting beyond Pe through the "
+        "asymmetry cE (1 - phi)(R - 1)^2 of S; a power law fits M poorly "
         f"({_fit_text(fits['M_vs_Pe'])})",
     ))
     rho_s = float(stats.spearmanr(psr, kpart)[0])
@@ -278,8 +290,8 @@ def write_report(study: Study, rows: list[dict[str, Any]], check_rows: list[dict
         f"- {len(rows)} runs, finite volumes with {r0.get('n_cells')} cells (resolution check at "
         f"{check_rows[0]['n_cells'] if check_rows else '—'}), integrator {r0.get('method')} with "
         f"rtol = {r0.get('rtol')}, atol = {r0.get('atol')}, analytic banded Jacobian.",
-        f"- Each run starts at rest, normally graded, plate started impulsively, and stops by the "
-        f"steady-state criterion (remaining change of phi and uh below "
+        f"- Each run starts at rest ({r0.get('initial')} start), plate started impulsively, and "
+        f"stops by the steady-state criterion (remaining change of phi and uh below "
         f"{r0.get('steady_tol')}); {sum(bool(r['steady']) for r in rows)} of {len(rows)} runs "
         "ended steady.",
         f"- Machine: {os.cpu_count()} cores, Python {platform.python_version()}; total integration "
@@ -319,6 +331,9 @@ def write_report(study: Study, rows: list[dict[str, Any]], check_rows: list[dict
             "",
         ]
     md += [
+        f"**Grid**: largest cell Péclet number {max(r['cell_peclet'] for r in rows):.3g} "
+        "(the centred flux keeps 0 <= phi <= 1 up to 2); phi stayed within "
+        f"[{min(r['phi_min'] for r in rows):.3g}, {max(r['phi_max'] for r in rows):.3g}].", "",
         "**Budgets**: largest |residual| GPE "
         f"{max(abs(r['budget_residual_gp']) for r in rows):.1e}, KE "
         f"{max(abs(r['budget_residual_k']) for r in rows):.1e}; largest relative mass error "

@@ -11,12 +11,15 @@ Steady-state criterion
 A relaxing quantity ``q`` with time scale ``T`` is ``T |dq/dt|`` away from its limit.
 The run stops at the first step (after ``10 T_u``) where both
 
-    max_j |dphi_j/dth| * 3 T_phi <= steady_tol   and   max_j |duh_j/dth| * 3 T_u <= steady_tol,
+    max_j |dphi_j/dth| * 3 T <= steady_tol   and   max_j |duh_j/dth| * 3 T_u <= steady_tol,
 
-with ``T_phi`` the relaxation time and ``T_u`` the momentum time of
-:func:`segen.numbers.time_scales` (factor 3 for safety against the estimate), or at
-``t_max``, whichever comes first. ``steady_tol`` is thus the accuracy wanted of the
-steady fields (default 1e-9 in phi and uh).
+with ``T_u`` the momentum time of :func:`segen.numbers.time_scales` and
+``T = max(T_phi, T_meas)``: ``T_phi`` the relaxation time of the linearised problem,
+``T_meas`` the decay time of ``max |dphi/dth|`` measured over the last doubling of th
+(capped at ``100 T_phi``), which covers modes slower than the linear estimate; factor
+3 for safety. Or at ``t_max``, whichever comes first. ``steady_tol`` is thus the
+accuracy wanted of the steady fields (default 1e-9 in phi and uh; measured:
+continuing three paper runs to ``steady_tol = 1e-13`` moves phi by <= 7.3e-10).
 """
 
 from __future__ import annotations
@@ -49,7 +52,10 @@ from .numbers import (
 from .parameters import Parameters
 from .solver import Integration, SignChange, integrate
 
-__all__ = ["simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS"]
+__all__ = [
+    "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS", "RUN_OPTIONS",
+    "check_run_options", "resolved_options",
+]
 
 log = logging.getLogger(__name__)
 DEFAULT_CELLS = 200
@@ -169,6 +175,8 @@ def simulate(
         raise ValueError(f"steady_tol = {steady_tol!r} must be positive")
     if not (t_max > 0):
         raise ValueError(f"t_max = {t_max!r} must be positive")
+    if int(n_cells) != n_cells:
+        raise ValueError(f"n_cells = {n_cells!r} must be an integer")
     model = ShearCell(parameters, n_cells, stress_regularisation)
     pe_cell = model.cell_peclet()
     if pe_cell > 2.0:
@@ -184,19 +192,32 @@ def simulate(
     T_u, T_phi = max(ts["momentum"], 1e-3), ts["relaxation"]
     t_min = 10.0 * T_u
 
+    checkpoints: list[tuple[float, float]] = []  # (th, max |dphi/dth|) as th doubles
+
     def steady(t: float, y: np.ndarray, dy: np.ndarray) -> bool:
         if t < t_min:
             return False
         du, dphi = np.abs(dy[0::2]).max(), np.abs(dy[1::2]).max()
+        if not checkpoints or t >= 2.0 * checkpoints[-1][0]:
+            checkpoints.append((t, dphi))
+        # The decay time measured since the last checkpoint at or before t/2, when the
+        # rate decays more slowly than T_phi says (capped at 100 T_phi).
+        T = T_phi
+        past = [c for c in checkpoints if c[0] <= 0.5 * t]
+        if past:
+            t_c, r_c = past[-1]
+            T_meas = (t - t_c) / math.log(r_c / dphi) if 0 < dphi < r_c else math.inf
+            T = max(T_phi, min(T_meas, 100.0 * T_phi))
         return bool(
-            du * STEADY_SAFETY * T_u <= steady_tol and dphi * STEADY_SAFETY * T_phi <= steady_tol
+            du * STEADY_SAFETY * T_u <= steady_tol and dphi * STEADY_SAFETY * T <= steady_tol
         )
 
     def psi_gpd(t: float, y: np.ndarray) -> float:
         return float(rate_vector(model, y)[1])
 
     n_dec = max(1, int(outputs_per_decade))
-    out_t = np.logspace(-3, math.log10(t_max), int(n_dec * (math.log10(t_max) + 3)) + 1)
+    first = min(-3.0, math.log10(t_max) - 1.0)
+    out_t = np.logspace(first, math.log10(t_max), int(n_dec * (math.log10(t_max) - first)) + 1)
     res = integrate(
         model.rhs, y0, t_max=t_max, output_times=out_t, method=method, rtol=rtol, atol=atol,
         jac=model.jacobian, jac_banded=model.jacobian_banded, bandwidth=model.bandwidth,
@@ -204,7 +225,45 @@ def simulate(
         sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min, component=1)],
         max_wall_time=max_wall_time, progress=progress,
     )
-    return _dataset(model, res, initial, steady_tol)
+    options = dict(n_cells=model.n_cells, method=method, rtol=rtol, atol=atol,
+                   steady_tol=steady_tol, t_max=t_max, outputs_per_decade=outputs_per_decade,
+                   max_wall_time=max_wall_time, stress_regularisation=stress_regularisation,
+                   initial=initial if isinstance(initial, str) else "user profile")
+    return _dataset(model, res, options)
+
+
+#: Options of :func:`simulate` that a config or study file may set, with their types.
+RUN_OPTIONS: dict[str, tuple[type, ...]] = {
+    "n_cells": (int,), "initial": (str,), "method": (str,), "rtol": (int, float),
+    "atol": (int, float, type(None)), "steady_tol": (int, float), "t_max": (int, float),
+    "outputs_per_decade": (int,), "max_wall_time": (int, float, type(None)),
+    "stress_regularisation": (int, float),
+}
+
+
+def check_run_options(options: dict[str, Any]) -> None:
+    """Raise a ValueError naming the first unknown or mistyped option of :func:`simulate`."""
+    for key, value in options.items():
+        if key not in RUN_OPTIONS:
+            raise ValueError(f"unknown run option {key!r} (known: {', '.join(RUN_OPTIONS)})")
+        if isinstance(value, bool) or not isinstance(value, RUN_OPTIONS[key]):
+            raise ValueError(f"run option {key} = {value!r} has the wrong type")
+
+
+def resolved_options(options: dict[str, Any]) -> dict[str, Any]:
+    """The options :func:`simulate` will use: ``options`` over its defaults.
+
+    These are stored in every run's summary, so that a study can tell whether a
+    finished file was made with the options it asks for.
+    """
+    import inspect
+
+    sig = inspect.signature(simulate)
+    out = {k: sig.parameters[k].default for k in RUN_OPTIONS}
+    out.update(options)
+    if out["atol"] is None:
+        out["atol"] = out["rtol"] * 1e-2
+    return out
 
 
 def _budget_residual(dE: np.ndarray, I: np.ndarray, I_abs: np.ndarray, signs: list[float],
@@ -221,7 +280,7 @@ def _budget_residual(dE: np.ndarray, I: np.ndarray, I_abs: np.ndarray, signs: li
     return np.asarray(r)
 
 
-def _dataset(model: ShearCell, res: Integration, initial: Any, steady_tol: float) -> xr.Dataset:
+def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.Dataset:
     prm = model.parameters
     h, u0, N = model.depth, prm.cell.u0, model.n_cells
     t = res.t
@@ -304,7 +363,12 @@ def _dataset(model: ShearCell, res: Integration, initial: Any, steady_tol: float
         "method": res.method,
         "rtol": res.rtol,
         "atol": res.atol,
-        "steady_tol": steady_tol,
+        "steady_tol": options["steady_tol"],
+        "t_max": options["t_max"],
+        "initial": options["initial"],
+        "outputs_per_decade": options["outputs_per_decade"],
+        "max_wall_time": options["max_wall_time"],
+        "stress_regularisation": options["stress_regularisation"],
         "Pe": peclet(prm),
         "Sc": schmidt(prm),
         "Sc_tangent": schmidt(prm, "tangent"),
@@ -334,7 +398,7 @@ def _dataset(model: ShearCell, res: Integration, initial: Any, steady_tol: float
         "segen_version": __version__,
         "history": f"{time.strftime('%Y-%m-%dT%H:%M:%S')} segen.simulate",
         "parameters": prm.to_json(),
-        "initial_state": initial if isinstance(initial, str) else "user profile",
+        "initial_state": options["initial"],
         "stress_regularisation": model.stress_regularisation,
         "solver": json.dumps({k: summary[k] for k in ("method", "rtol", "atol", "nfev", "njev",
                                                       "nlu", "n_steps", "status")}),

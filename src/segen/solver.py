@@ -49,10 +49,14 @@ _GL_W = 0.5 * _GL_W
 class SolverError(RuntimeError):
     """The integrator failed; the message names the time reached, the reason and a remedy."""
 
-    def __init__(self, message: str, t_reached: float, reason: str) -> None:
+    def __init__(self, message: str, t_reached: float = float("nan"), reason: str = "") -> None:
         super().__init__(message)
         self.t_reached = t_reached
         self.reason = reason
+
+    def __reduce__(self) -> tuple[type, tuple[str, float, str]]:
+        # picklable, so that a failure in a worker process arrives intact
+        return (SolverError, (str(self), self.t_reached, self.reason))
 
 
 @dataclass(frozen=True)

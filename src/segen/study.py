@@ -45,9 +45,11 @@ from scipy import stats
 
 from .io import atomic_write_text, load, parameters_of, save, summary_of
 from .parameters import Parameters
+from .simulation import resolved_options
 
 __all__ = [
     "Study",
+    "StudyError",
     "RunSpec",
     "load_study",
     "paper_study_path",
@@ -61,12 +63,16 @@ log = logging.getLogger(__name__)
 
 #: Columns of ``summary.csv`` (one row per run).
 SUMMARY_COLUMNS = (
-    "mu0", "size_ratio", "n_cells", "h", "Pe", "Sc", "Sc_tangent", "Pe_sr", "Pe_sr_tangent",
+    "slug", "mu0", "size_ratio", "n_cells", "h", "Pe", "Sc", "Sc_tangent", "Pe_sr", "Pe_sr_tangent",
     "Fr", "Ri", "E_gp", "E_k", "E_k_species", "E_gp_fraction", "M", "phase_time",
     "ke_equilibrium_time", "gpe_equilibrium_time", "budget_residual_gp", "budget_residual_k",
     "mass_error", "wall_stress", "inertial_min", "inertial_max", "steady", "status", "t_end",
-    "t_end_s", "n_steps", "nfev", "wall_time_s",
+    "t_end_s", "n_steps", "nfev", "wall_time_s", "cell_peclet",
 )
+
+
+class StudyError(RuntimeError):
+    """Some runs of a study failed; the others were written and reported."""
 
 
 @dataclass(frozen=True)
@@ -120,9 +126,21 @@ def load_study(path: str | os.PathLike[str], cells: int | None = None) -> Study:
     unknown = set(doc) - {"study", "base", "grid"}
     if unknown:
         raise ValueError(f"study file: unknown table(s) {', '.join(sorted(unknown))}")
+    from .simulation import check_run_options
+
+    for table in ("study", "base"):
+        if not isinstance(doc.get(table, {}), dict):
+            raise ValueError(f"study file: [{table}] must be a table")
     meta = dict(doc.get("study", {}))
     options = dict(meta.pop("run", {}))
-    n_cells = int(cells or meta.pop("cells", 200))
+    if not isinstance(options, dict):
+        raise ValueError("study file: [study.run] must be a table")
+    if "n_cells" in options:
+        raise ValueError("study file: set the resolution with [study] cells, not [study.run]")
+    check_run_options(options)
+    n_cells = cells or meta.pop("cells", 200)
+    if isinstance(n_cells, bool) or not isinstance(n_cells, int):
+        raise ValueError(f"study file: cells = {n_cells!r} must be an integer")
     meta.pop("cells", None)
     check = meta.pop("check_cells", None)
     name = str(meta.pop("name", path.stem))
@@ -132,9 +150,12 @@ def load_study(path: str | os.PathLike[str], cells: int | None = None) -> Study:
     if meta:
         raise ValueError(f"study file: unknown [study] key(s) {', '.join(sorted(meta))}")
     base_doc = doc.get("base", {})
+    for g, v in base_doc.items():
+        if not isinstance(v, dict):
+            raise ValueError(f"study file: [base.{g}] must be a table")
     base = Parameters.from_dict({g: dict(v) for g, v in base_doc.items()})
     grids = doc.get("grid", [])
-    if not grids:
+    if not grids or not isinstance(grids, list):
         raise ValueError("study file: no [[grid]] of runs")
     combos: list[dict[str, Any]] = []
     for g in grids:
@@ -154,16 +175,23 @@ def load_study(path: str | os.PathLike[str], cells: int | None = None) -> Study:
 
 
 def _execute(spec: RunSpec, path: str) -> dict[str, Any]:
-    """Run one spec and write it atomically (worker side)."""
+    """Run one spec and write it atomically (worker side).
+
+    A failing run returns ``{"failed": True, "error": ...}`` instead of raising, so the
+    other runs of the study go on; nothing is written for it, and a rerun retries it.
+    """
     import warnings
 
     from .simulation import simulate
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        ds = simulate(spec.parameters, n_cells=spec.n_cells, **spec.options)
-    save(ds, path)
-    return summary_of(ds)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ds = simulate(spec.parameters, n_cells=spec.n_cells, **spec.options)
+        save(ds, path)
+    except Exception as e:  # report, never lose the other runs
+        return {"failed": True, "slug": spec.slug, "error": f"{type(e).__name__}: {e}"}
+    return dict(summary_of(ds), slug=spec.slug)
 
 
 def _finished(spec: RunSpec, path: Path) -> dict[str, Any] | None:
@@ -176,10 +204,20 @@ def _finished(spec: RunSpec, path: Path) -> dict[str, Any] | None:
             log.warning("%s holds another run: recomputing", path)
             return None
         summary = summary_of(ds)
-        if not set(SUMMARY_COLUMNS) <= set(summary):
+        needed = (set(SUMMARY_COLUMNS) - {"slug"}) | {"outputs_per_decade"}
+        if not needed <= set(summary):
             log.warning("%s was written by an older segen: recomputing", path)
             return None
-        return summary
+        wanted = resolved_options(spec.options)
+        for key in ("method", "rtol", "atol", "steady_tol", "t_max", "initial",
+                    "outputs_per_decade", "max_wall_time", "stress_regularisation"):
+            if summary.get(key) != wanted[key]:
+                log.warning("%s was made with %s = %r, not %r: recomputing", path, key,
+                            summary.get(key), wanted[key])
+                return None
+        if summary.get("status") == "wall_time":
+            return None  # cut short by a wall-clock limit: try again
+        return dict(summary, slug=spec.slug)
     except Exception as e:  # a damaged file is recomputed, never trusted
         log.warning("cannot read %s (%s): recomputing", path, e)
         return None
@@ -346,17 +384,28 @@ def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None 
         study = load_study_override(study, cells)
     out = Path(output)
     start = time.perf_counter()
-    rows = run_many(study.runs, out / "runs", jobs=jobs, dask=dask, desc=f"{study.name} runs")
-    check_rows = (
+    results = run_many(study.runs, out / "runs", jobs=jobs, dask=dask,
+                       desc=f"{study.name} runs")
+    check_results = (
         run_many(study.check_runs, out / "runs", jobs=jobs, dask=dask, desc="resolution check")
         if study.check_runs else []
     )
+    failed = [r for r in results + check_results if r.get("failed")]
+    ok = {r["slug"] for r in results if not r.get("failed")}
+    done = Study(study.name, [s for s in study.runs if s.slug in ok], study.check_runs,
+                 study.output, study.description, study.kind)
+    rows = [r for r in results if not r.get("failed")]
+    check_rows = [r for r in check_results if not r.get("failed")]
     write_summary_csv(rows, out / "summary.csv")
-    result = write_report(study, rows, check_rows, out)
+    result = write_report(done, rows, check_rows, out) if rows else {}
     elapsed = time.perf_counter() - start
     log.info("study %s done in %.1f s", study.name, elapsed)
     print(f"{study.name}: {len(rows)} runs (+{len(check_rows)} resolution checks) in "
           f"{elapsed:.1f} s; report: {out / 'report.md'}")
+    if failed:
+        detail = "; ".join(f"{r['slug']}: {r['error']}" for r in failed[:3])
+        raise StudyError(f"{len(failed)} run(s) failed and were not written (a rerun retries "
+                         f"them): {detail}")
     return result
 
 
