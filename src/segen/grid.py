@@ -2,7 +2,9 @@
 
 Cells ``j = 0 .. N-1`` have centres ``z_j = (j + 1/2) dz``; faces ``k = 0 .. N`` sit at
 ``z_k = k dz``, face 0 on the bottom wall and face N on the top wall. Cell values
-are cell averages (second-order accurate as point values at the centres).
+are cell averages (second-order accurate as point values at the centres). The
+difference operators of the shear cell live in its compiled face kernel
+(:mod:`segen.model`), which loops over these faces.
 """
 
 from __future__ import annotations
@@ -54,22 +56,6 @@ class Grid:
         return np.asarray(np.arange(self.n_cells + 1) * self.dz, dtype=np.float64)
 
     # --- operators ------------------------------------------------------------------
-    def face_average(self, cell_values: FloatArray) -> FloatArray:
-        """Arithmetic mean of the two neighbours at the N - 1 interior faces."""
-        return np.asarray(0.5 * (cell_values[1:] + cell_values[:-1]), dtype=np.float64)
-
-    def face_gradient(self, cell_values: FloatArray) -> FloatArray:
-        """Centred difference at the N - 1 interior faces."""
-        return np.asarray((cell_values[1:] - cell_values[:-1]) / self.dz, dtype=np.float64)
-
-    def divergence(self, face_values: FloatArray) -> FloatArray:
-        """``(F_{j+1/2} - F_{j-1/2}) / dz`` for the N cells from N + 1 face values."""
-        return (face_values[1:] - face_values[:-1]) / self.dz
-
-    def integral(self, cell_values: FloatArray) -> float:
-        """Midpoint-rule integral over the domain (exact for cell averages)."""
-        return float(np.sum(cell_values, axis=-1) * self.dz)
-
     def cut_cell_step(self, position: float, below: float, above: float) -> FloatArray:
         """Cell averages of a step from ``below`` to ``above`` at ``position``.
 
