@@ -264,7 +264,10 @@ def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
     study = load_study(path)
     out = args.output or Path(study.output or "results")
     overrides = {"cells": getattr(args, "cells", None)}
-    run_study(study, out, jobs=args.jobs, dask=args.dask, **overrides)
+    result = run_study(study, out, jobs=args.jobs, dask=args.dask, **overrides)
+    print(f"{study.name}: {len(result.get('rows', []))} runs "
+          f"(+{len(result.get('check_rows', []))} resolution checks) in "
+          f"{result['elapsed_s']:.1f} s; report: {result['report']}")
     return 0
 
 

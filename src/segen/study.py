@@ -399,14 +399,13 @@ def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None 
     write_summary_csv(rows, out / "summary.csv")
     result = write_report(done, rows, check_rows, out) if rows else {}
     elapsed = time.perf_counter() - start
-    log.info("study %s done in %.1f s", study.name, elapsed)
-    print(f"{study.name}: {len(rows)} runs (+{len(check_rows)} resolution checks) in "
-          f"{elapsed:.1f} s; report: {out / 'report.md'}")
+    log.info("study %s: %d runs (+%d checks) in %.1f s", study.name, len(rows),
+             len(check_rows), elapsed)
     if failed:
         detail = "; ".join(f"{r['slug']}: {r['error']}" for r in failed[:3])
         raise StudyError(f"{len(failed)} run(s) failed and were not written (a rerun retries "
-                         f"them): {detail}")
-    return result
+                         f"them); {len(rows)} written and reported in {out}: {detail}")
+    return dict(result, elapsed_s=elapsed, report=out / "report.md")
 
 
 def load_study_override(study: Study, cells: int) -> Study:
