@@ -302,9 +302,9 @@ def _species_terms(fd: FieldData, grid: FieldGrid, P: _Points, nu: str
         dens["Psi_gp_measured"] = P.mask * rho * g * P.Phi * qn["z"]
         dens["Psi_k_measured"] = P.mask * P.Phi * _dot(qn, grad_k)
     out = {name: grid.integrate(np.asarray(a)) for name, a in dens.items()}
-    out["Sigma_gp"] = -grid.boundary_integral({d: rho * g * P.z * flux[d] for d in XYZ})
+    out["Sigma_gp"] = 0.0 - grid.boundary_integral({d: rho * g * P.z * flux[d] for d in XYZ})
     work = {d: k_pts * flux[d] - phi_nu * sum(P.T[d][j] * P.vel[j] for j in XYZ) for d in XYZ}
-    out["Sigma_k"] = -grid.boundary_integral(work)
+    out["Sigma_k"] = 0.0 - grid.boundary_integral(work)
     return out, dens
 
 
