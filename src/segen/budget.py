@@ -218,7 +218,15 @@ def _points(fd: FieldData, grid: FieldGrid) -> _Points:
             mu = ops.at_points(F["mu"])
         else:
             inertial = inertial_number(gd, dbar, p, m.grain_density)
-            mu = bidisperse_friction(friction(inertial, prm.rheology), phi, m.chi_mu)
+            i_reg = fd.stress_regularisation
+            if i_reg > 0.0:
+                # segen's start-from-rest form mu(I_e) I / I_e, I_e = sqrt(I^2 + I_reg^2)
+                # (docs/model.md, section 3): the friction a run file was made with
+                i_e = np.sqrt(inertial**2 + i_reg**2)
+                mu = bidisperse_friction(friction(i_e, prm.rheology), phi, m.chi_mu) \
+                    * inertial / i_e
+            else:
+                mu = bidisperse_friction(friction(inertial, prm.rheology), phi, m.chi_mu)
         T = _stress_from_friction(Dt, norm, p, mu)
     if "f_sl" in F:
         f = ops.at_points(F["f_sl"])

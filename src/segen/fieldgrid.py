@@ -71,6 +71,15 @@ class FieldGrid:
             pts = np.concatenate([self.z_faces[:1], z, self.z_faces[-1:]])
             self.face_spacing = np.diff(pts)
             self.cell_width = z_bounds[:, 1] - z_bounds[:, 0]
+            z_faces_inner = self.z_faces[1:-1]
+            theta = (z_faces_inner - z[:-1]) / (z[1:] - z[:-1])
+            if np.allclose(self.cell_width, self.cell_width[0], rtol=1e-12, atol=0.0) and \
+                    np.allclose(theta, 0.5, rtol=1e-12, atol=0.0):
+                # uniform cells, centred: the arithmetic average, exactly as the shear
+                # cell forms it (a 1e-16 change of the weight would change 1 - phi at
+                # phi = 1 - 1e-16 by 100 %)
+                theta = np.full(theta.shape, 0.5)
+            self.theta = theta
 
     @property
     def finite_volume(self) -> bool:
@@ -133,9 +142,7 @@ class FieldGrid:
         Without a wall value the adjacent cell's value is used (zero-gradient), as
         segen's shear cell does for the concentration.
         """
-        z = self.z
-        zf = self.z_faces[1:-1]
-        theta = ((zf - z[:-1]) / (z[1:] - z[:-1]))
+        theta = self.theta
         inner = a[..., :-1] * (1.0 - theta) + a[..., 1:] * theta
         lo = a[..., :1] if bottom is None else np.broadcast_to(bottom, a[..., :1].shape)
         hi = a[..., -1:] if top is None else np.broadcast_to(top, a[..., -1:].shape)

@@ -39,6 +39,8 @@ __all__ = ["FieldData", "SCHEMA", "ATTRIBUTES", "open_fields", "validate", "from
 FloatArray = NDArray[np.float64]
 
 SPATIAL = ("x", "y", "z")
+#: Concentrations may leave [0, 1] by this much (a solver's round-off), not more.
+PHI_SLACK = 1e-9
 DIMS = ("time", *SPATIAL)
 
 
@@ -78,6 +80,7 @@ ATTRIBUTES: dict[str, tuple[str, bool]] = {
     "d_s": ("m", False),
     "d_l": ("m", False),
     "chi_mu": ("1", False),
+    "stress_regularisation": ("1", False),
 }
 
 _UNIT_SPELLINGS: dict[str, set[str]] = {
@@ -123,6 +126,8 @@ class FieldData:
         Rheology and closures (and the grain sizes, when given) for the closures.
     has_sizes : bool
         Whether ``d_s`` and ``d_l`` are known.
+    stress_regularisation : float
+        ``I_reg`` of the start-from-rest regularisation of the friction (0: none).
     """
 
     coords: dict[str, FloatArray | None]
@@ -135,6 +140,7 @@ class FieldData:
     gravity: float
     parameters: Parameters
     has_sizes: bool
+    stress_regularisation: float = 0.0
     source: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -197,8 +203,11 @@ def _number(ds: xr.Dataset, name: str) -> float | None:
 
 
 def _axis(ds: xr.Dataset, name: str, minimum: int) -> FloatArray | None:
-    if name not in ds.dims and name not in ds.coords:
-        return None
+    if name not in ds.dims:
+        if name in ds.coords and ds.coords[name].ndim > 0:
+            raise _fail(name, f"coordinate must be 1-D along {name}, has dims "
+                        f"{ds.coords[name].dims}")
+        return None  # absent, or a scalar coordinate (a snapshot of a series)
     if name not in ds.coords:
         raise _fail(name, "dimension without a coordinate variable")
     c = ds.coords[name]
@@ -251,7 +260,7 @@ def _array(ds: xr.Dataset, name: str, dims: tuple[str, ...],
     if bad.any():
         raise _fail(name, f"{int(bad.sum())} non-finite value(s)")
     kind = SCHEMA[name].constraint
-    if kind == "unit_interval" and (out.min() < 0.0 or out.max() > 1.0):
+    if kind == "unit_interval" and (out.min() < -PHI_SLACK or out.max() > 1.0 + PHI_SLACK):
         raise _fail(name, f"must lie in [0, 1], has values in [{out.min():.6g}, "
                     f"{out.max():.6g}]")
     if kind == "nonneg" and out.min() < 0.0:
@@ -445,9 +454,12 @@ def validate(ds: xr.Dataset) -> FieldData:
         if f"{n}_zmax" in ds.data_vars:
             raise _fail(f"{n}_zmin", f"given {n}_zmax without {n}_zmin")
 
+    i_reg = _number(ds, "stress_regularisation")
+    if i_reg is not None and i_reg < 0:
+        raise _fail("attribute stress_regularisation", f"must be >= 0, is {i_reg}")
     prm = _parameters(ds, rho, g, phi_attr, d_s, d_l)
     return FieldData(coords, t, zb, periodic, fields, walls, rho, g, prm, sizes,
-                     {"dims": dims})
+                     0.0 if i_reg is None else i_reg, {"dims": dims})
 
 
 def _stress_needed(coords: Mapping[str, object], has_v: bool) -> list[str]:
@@ -476,7 +488,8 @@ def from_run(ds: xr.Dataset) -> xr.Dataset:
     ``phi_s``; ``w = 0``; ``p`` is the run's pressure (constant ``p0`` or lithostatic
     ``p0 + rho Phi g (h - z)``) at the cell centres and on the walls; the walls carry
     ``u = 0`` below and the plate velocity ``u0`` above; ``time`` is the run's time in
-    seconds (``t_s``). Extra horizontal dimensions (an extruded run) are kept and made
+    seconds (``t_s``); the run's start-from-rest regularisation of the stress
+    (``docs/model.md``, section 3) is kept as the attribute ``stress_regularisation``. Extra horizontal dimensions (an extruded run) are kept and made
     periodic.
 
     Raises
@@ -526,6 +539,7 @@ def from_run(ds: xr.Dataset) -> xr.Dataset:
         "d_s": m.d_large / m.size_ratio,
         "chi_mu": m.chi_mu,
         "parameters": prm.to_json(),
+        "stress_regularisation": float(ds.attrs.get("stress_regularisation", 0.0)),
         "source": "segen run file converted by segen.fields.from_run",
     }
     if horizontal:
