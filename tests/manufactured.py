@@ -87,7 +87,8 @@ def flow_unsteady() -> Flow:
     zh = z / H
     Phi, D0 = sp.Float(0.6), sp.Float(2e-5)
     arg = KX * x - OMEGA * t
-    phi = 0.5 + 0.15 * sp.cos(arg) * zh**2 * (1 - zh) + 0.2 * (zh - 0.5) * (1 + 0.2 * sp.sin(OMEGA * t))
+    phi = (0.5 + 0.15 * sp.cos(arg) * zh**2 * (1 - zh)
+           + 0.2 * (zh - 0.5) * (1 + 0.2 * sp.sin(OMEGA * t)))
     u = U * (zh + 0.5 * zh**2) * (1 + 0.1 * sp.sin(OMEGA * t))
     w = W * sp.sin(arg) * zh * (1.2 - zh)
     zs = sp.Symbol("zs", real=True)
@@ -170,14 +171,17 @@ def _gauss(a: float, b: float, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _nodes(fl: Flow, axis: str) -> tuple[np.ndarray, np.ndarray]:
+    # 3-D: fewer points (the integrands are smooth; the quadrature error stays below
+    # 1e-10 relative, far below the discretisation errors the tests measure)
+    three = len(fl.dims) == 3
     if axis == "x":
-        n = 96
+        n = 48 if three else 96
         return np.arange(n) * LX / n, np.full(n, LX / n)
-    return _gauss(0.0, LY if axis == "y" else H)
+    return _gauss(0.0, LY if axis == "y" else H, 24 if three else 40)
 
 
 def _eval(expr: object, X: np.ndarray, Y: np.ndarray, Z: np.ndarray, tv: float) -> np.ndarray:
-    f = sp.lambdify((x, y, z, t), expr, "numpy")
+    f = sp.lambdify((x, y, z, t), expr, "numpy", cse=True)
     return np.broadcast_to(np.asarray(f(X, Y, Z, tv), dtype=float), X.shape)
 
 

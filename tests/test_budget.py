@@ -46,8 +46,10 @@ def _assert_second_order(exact, errs, scale_keys=("Psi_mu", "E_k")):
         assert e[-1] < 2e-3 * abs(ref) + 1e-6 * scale, (k, e[-1], ref)
 
 
-@pytest.mark.parametrize("nu", ["s", "l", "mixture"])
-@pytest.mark.parametrize("phi_field", [False, True], ids=["Phi const", "Phi field"])
+@pytest.mark.parametrize(("nu", "phi_field"), [
+    ("s", False), ("l", False), ("mixture", False), ("s", True),
+    pytest.param("l", True, marks=pytest.mark.slow),
+    pytest.param("mixture", True, marks=pytest.mark.slow)])
 def test_2d_terms_and_identities_converge_at_second_order(nu, phi_field):
     """x periodic, walls in z (non-uniform), flow through the top: every term, both
     identities (the terms' sums against the exact ``-int rho g z div q`` and its KE
@@ -58,7 +60,7 @@ def test_2d_terms_and_identities_converge_at_second_order(nu, phi_field):
         assert abs(exact["Psi_c"]) > 1e-3 * abs(exact["Psi_mu"])  # vertical motion matters
 
 
-@pytest.mark.parametrize("nu", ["s", "l"])
+@pytest.mark.parametrize("nu", ["s", pytest.param("l", marks=pytest.mark.slow)])
 def test_3d_terms_and_identities_converge_at_second_order(nu):
     """x periodic, walls in y and z."""
     exact, errs = _errors(M.flow_3d(), (12, 24, 48), nu)

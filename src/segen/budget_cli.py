@@ -27,7 +27,7 @@ file is accepted as it is. Units: J, W (3-D); J m-1, W m-1 (2-D); J m-2, W m-2 (
 """
 
 
-def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:  # type: ignore[type-arg]
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Register ``segen budget`` on the CLI's sub-parsers."""
     p = sub.add_parser("budget", help="energy budgets of any 2-D or 3-D flow field from a "
                        "netCDF file", description=DESCRIPTION,

@@ -467,7 +467,7 @@ def _stress_needed(coords: Mapping[str, object], has_v: bool) -> list[str]:
     present = {d for d in SPATIAL if coords[d] is not None}
     comps = {"x", "z"} | ({"y"} if has_v or coords["y"] is not None else set())
     need = []
-    for ij in ("xx", "yy", "zz", "xy", "xz", "yz"):
+    for ij in ("xx", "xz", "zz", "yy", "xy", "yz"):
         i, j = ij
         if (i in present and j in comps) or (j in present and i in comps):
             need.append(f"T_{ij}")
@@ -489,8 +489,8 @@ def from_run(ds: xr.Dataset) -> xr.Dataset:
     ``p0 + rho Phi g (h - z)``) at the cell centres and on the walls; the walls carry
     ``u = 0`` below and the plate velocity ``u0`` above; ``time`` is the run's time in
     seconds (``t_s``); the run's start-from-rest regularisation of the stress
-    (``docs/model.md``, section 3) is kept as the attribute ``stress_regularisation``. Extra horizontal dimensions (an extruded run) are kept and made
-    periodic.
+    (``docs/model.md``, section 3) is kept as the attribute ``stress_regularisation``.
+    Extra horizontal dimensions (an extruded run) are kept and made periodic.
 
     Raises
     ------
