@@ -227,3 +227,18 @@ def test_real_subprocess(tmp_path):
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.strip().startswith("segen: error: phi_s: must lie in [0, 1]")
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_example_runs_and_draws_its_figure(tmp_path):
+    """examples/convection_budget.py: fields in the schema, segen budget, the figure."""
+    import importlib.util
+
+    path = Path(__file__).parents[1] / "examples" / "convection_budget.py"
+    spec = importlib.util.spec_from_file_location("convection_budget", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    png = mod.main(tmp_path)
+    assert png.stat().st_size > 20_000
+    t = xr.open_dataset(tmp_path / "terms.nc", engine="h5netcdf").load()
+    # the roll lifts the small grains where they are abundant: Psi_c > 0 for them
+    assert float(t.Psi_c.sel(species="s")) > 0 > float(t.Psi_c.sel(species="l"))

@@ -2,8 +2,11 @@
 
 For fields from other solvers or from discrete-element simulations, averaged onto a
 rectilinear grid, this module evaluates the terms of the paper's eqs. ``Egp`` and
-``dEkdt`` for the small (``species="small"``) or large species ``nu`` in the box
-``Omega`` spanned by the grid, with ``z`` the last axis, pointing up:
+``dEkdt`` for the small (``species="s"``) or large (``"l"``) species ``nu`` in the box
+``Omega`` spanned by the grid, with ``z`` the last axis, pointing up. Names and signs
+are those of :data:`segen.budgets.FIELD_BUDGETS`; for fields in a file (time series,
+periodic directions, closures computed by segen, measured fluxes) use
+:func:`segen.budget.budget` and ``segen budget`` (``docs/budget.md``):
 
     dE_gp/dt = Sigma_gp + Psi_c + Psi_gps - Psi_gpd
     dE_k/dt  = Sigma_k + Psi_ks - Psi_kd - Psi_c - Psi_mu
@@ -12,6 +15,7 @@ rectilinear grid, this module evaluates the terms of the paper's eqs. ``Egp`` an
     Sigma_gp = -oint rho g z q . n dS,              q = Phi_nu u + F - D grad Phi_nu
     Psi_c   = int rho g Phi_nu w dV
     Psi_gps = int rho g F . k dV,                   F = -/+ f Phi_nu (1 - phi_nu) k
+                                                    (- for the small grains, + large)
     Psi_gpd = int rho g D dPhi_nu/dz dV
     Sigma_k = -oint [ (rho |u|^2 / 2) q - phi_nu T . u ] . n dS
     Psi_ks  = int F . grad(rho |u|^2 / 2) dV
@@ -26,6 +30,11 @@ to second order in the grid spacing. :func:`rates_from_equations` gives the rate
 change implied by the segregation and momentum equations for the same fields, and the
 difference to the sum of the terms measures how well the data obey them.
 
+Sign convention: every flux (``q``, ``F``, the diffusive flux ``-D grad Phi_nu``) is
+positive **upward**, along ``+z`` = ``k``, as in :mod:`segen.budgets`; a segregation
+velocity ``f > 0`` moves the small grains down, so their ``F . k < 0`` and
+``Psi_gps < 0`` lowers their GPE.
+
 All quantities are SI (energies J per the grid's volume or area unit, rates W).
 """
 
@@ -37,6 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import trapezoid
+
+from .budgets import FIELD_BUDGETS
 
 __all__ = ["FlowFields", "stress_tensor", "budget_terms", "rates_from_equations"]
 
@@ -69,8 +80,8 @@ class FlowFields:
         rho_* [kg m-3].
     gravity : float
         g [m s-2].
-    species : {"small", "large"}
-        Which species nu the budgets are for.
+    species : {"s", "l"}
+        Which species nu the budgets are for (``"small"``, ``"large"`` are accepted).
     """
 
     coords: Sequence[ArrayLike]
@@ -83,7 +94,7 @@ class FlowFields:
     solids_fraction: float
     grain_density: float
     gravity: float = 9.81
-    species: str = "small"
+    species: str = "s"
 
     def __post_init__(self) -> None:
         nd = len(self.coords)
@@ -105,14 +116,18 @@ class FlowFields:
             if np.shape(v) != shape:
                 raise ValueError(f"velocity component {k} has shape {np.shape(v)}, "
                                  f"expected {shape}")
-        if self.species not in ("small", "large"):
-            raise ValueError(f"species {self.species!r} is not 'small' or 'large'")
+        if self.species not in _SPECIES:
+            raise ValueError(f"species {self.species!r} is not 's' or 'l'")
         if not (0 < self.solids_fraction <= 1 and self.grain_density > 0 and self.gravity > 0):
             raise ValueError("solids_fraction in (0, 1], grain_density > 0 and gravity > 0")
 
     @property
     def shape(self) -> tuple[int, ...]:
         return tuple(np.size(c) for c in self.coords)
+
+
+#: Accepted species names and their canonical form.
+_SPECIES = {"s": "s", "l": "l", "small": "s", "large": "l"}
 
 
 def _axes(f: FlowFields) -> list[FloatArray]:
@@ -195,7 +210,8 @@ def _prepare(f: FlowFields) -> _Derived:
     D = np.asarray(f.diffusivity, dtype=float)
     z = np.broadcast_to(axes[-1], phi.shape)
     Phin = f.solids_fraction * phi
-    sgn = -1.0 if f.species == "small" else 1.0  # F . k: small grains sink, large rise
+    # F . k (positive up): small grains sink, large grains rise
+    sgn = -1.0 if _SPECIES[f.species] == "s" else 1.0
     F = [np.zeros_like(phi) for _ in range(n - 1)]
     F.append(sgn * np.asarray(f.segregation_velocity, dtype=float) * Phin * (1.0 - phi))
     gP = _grad(Phin, axes)
@@ -237,9 +253,8 @@ def budget_terms(fields: FlowFields) -> dict[str, float]:
         "Psi_mu": _integral(sum(grad_phiu[j][i] * s.T[i, j]
                                 for i in range(n) for j in range(n)), axes),
     }
-    out["dE_gp_dt"] = out["Sigma_gp"] + out["Psi_c"] + out["Psi_gps"] - out["Psi_gpd"]
-    out["dE_k_dt"] = (out["Sigma_k"] + out["Psi_ks"] - out["Psi_kd"] - out["Psi_c"]
-                      - out["Psi_mu"])
+    for b in FIELD_BUDGETS.values():  # names and signs from the one table
+        out[b.rate] = float(b.rate_of(out))  # type: ignore[arg-type]
     return out
 
 
