@@ -266,3 +266,25 @@ def test_netcdf_output_round_trips(tmp_path):
     assert back["Psi_mu"].attrs["units"] == "W m-1"
     assert back["Psi_mu_density"].attrs["units"] == "W m-3"
     assert np.array_equal(back["Psi_mu"].values, r["Psi_mu"].values)
+
+
+def test_dimension_order_is_free():
+    ds = M.dataset(M.flow_2d(), 16)
+    a = budget(ds, "s")
+    b = budget(ds.transpose("z", "x"), "s")
+    for k in CHECKED:
+        assert float(a[k]) == float(b[k]), k
+
+
+def test_periodic_in_x_and_y_extrudes_a_2d_field():
+    """A 2-D field made uniform along a periodic y of period n dy: the 3-D terms are
+    the 2-D ones (per metre of y) times the period."""
+    ds = M.dataset(M.flow_2d(), 16)
+    n, dy = 5, 0.01
+    ds3 = ds.expand_dims(y=np.arange(n) * dy).assign_coords(y=("y", np.arange(n) * dy))
+    ds3["v"] = ds3["u"] * 0.0
+    ds3.attrs["periodic"] = "x y"
+    a, b = budget(ds, "s"), budget(ds3, "s")
+    assert b.attrs["rate_units"] == "W"
+    for k in CHECKED:
+        assert float(b[k]) == pytest.approx(n * dy * float(a[k]), rel=1e-12, abs=1e-18), k
