@@ -49,7 +49,7 @@ def flow_2d(Phi_as_field: bool = False) -> Flow:
     phi = 0.45 + 0.2 * sp.sin(KX * x) * sp.cos(PI * zh) + 0.1 * sp.sin(PI * zh / 2)
     u = U * (zh + 0.5 * zh**2) + 0.1 * U * sp.cos(KX * x) * zh
     w = W * (sp.sin(KX * x) + 0.3) * zh * (1.2 - zh)
-    Phi = 0.6 + 0.02 * sp.cos(KX * x) * zh if Phi_as_field else sp.Float(0.6)
+    Phi = 0.6 + 0.02 * sp.sin(KX * x) * zh - 0.03 * zh**2 if Phi_as_field else sp.Float(0.6)
     p = P0 + RHO * 0.6 * G * (H - z) + 20 * sp.cos(KX * x)
     return Flow(("x", "z"), phi, (u, sp.Integer(0), w), p, Phi,
                 mu=0.4 + 0.05 * zh + 0.02 * sp.sin(KX * x),
