@@ -275,3 +275,30 @@ def orders(errors: list[float]) -> np.ndarray:
     """Observed orders of a sequence of errors on grids refined by 2."""
     e = np.asarray(errors, dtype=float)
     return np.log2(e[:-1] / e[1:])
+
+
+def closed(fl: Flow) -> Flow:
+    """``fl`` with a vertical velocity that vanishes on both walls (closed walls)."""
+    zh = z / H
+    w = W * (sp.sin(KX * x) + 0.3) * zh * (1 - zh)
+    return Flow(fl.dims, fl.phi, (fl.vel[0], fl.vel[1], w), fl.p, fl.Phi, mu=fl.mu,
+                f=fl.f, D=fl.D)
+
+
+def dataset_fv(fl: Flow, n: int) -> xr.Dataset:
+    """A 2-D flow as finite-volume data: n cells in z (bounds), centre values (second-order
+    cell averages), the exact wall velocities; x periodic."""
+    zb = np.linspace(0.0, H, n + 1)
+    zc = 0.5 * (zb[1:] + zb[:-1])
+    xs = np.arange(n) * LX / n
+    X, Z = np.meshgrid(xs, zc, indexing="ij")
+    data = {}
+    for name, e in (("phi_s", fl.phi), ("u", fl.vel[0]), ("w", fl.vel[2]), ("p", fl.p),
+                    ("mu", fl.mu), ("f_sl", fl.f), ("D_sl", fl.D)):
+        data[name] = (("x", "z"), _eval(e, X, 0 * X, Z, 0.0))
+    for name, zz in (("u_zmin", 0.0), ("u_zmax", H)):
+        data[name] = (("x",), _eval(fl.vel[0], xs, 0 * xs, 0 * xs + zz, 0.0))
+    ds = xr.Dataset(data, coords={"x": xs, "z": ("z", zc, {"bounds": "z_bounds"})})
+    ds["z_bounds"] = (("z", "nv"), np.stack([zb[:-1], zb[1:]], axis=1))
+    ds.attrs = {"grain_density": RHO, "gravity": G, "solids_fraction": 0.6, "periodic": "x"}
+    return ds

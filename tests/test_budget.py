@@ -288,3 +288,22 @@ def test_periodic_in_x_and_y_extrudes_a_2d_field():
     assert b.attrs["rate_units"] == "W"
     for k in CHECKED:
         assert float(b[k]) == pytest.approx(n * dy * float(a[k]), rel=1e-12, abs=1e-18), k
+
+
+def test_finite_volume_2d_with_closed_walls():
+    """Finite-volume data (the shear cell's operators) of a 2-D flow with closed walls:
+    energies and the terms away from the walls converge at second order, horizontal
+    derivatives included; the species-flux terms Psi_gps, Psi_gpd separately at first
+    order, because the shear cell's discretisation leaves the wall half cells out of
+    them (docs/budget.md, section 3)."""
+    fl = M.closed(M.flow_2d())
+    exact = M.exact_terms(fl, "s")
+    errs: dict[str, list[float]] = {}
+    for n in (16, 32, 64):
+        r = budget(M.dataset_fv(fl, n), "s")
+        for k in ("E_gp", "E_k", "Psi_c", "Psi_mu", "Psi_gps", "Psi_gpd"):
+            errs.setdefault(k, []).append(abs(float(r[k]) - exact[k]) / abs(exact[k]))
+    for k in ("E_gp", "E_k", "Psi_c", "Psi_mu"):
+        assert M.orders(errs[k])[-1] > 1.9, (k, errs[k])
+    for k in ("Psi_gps", "Psi_gpd"):
+        assert 0.9 < M.orders(errs[k])[-1] < 1.1, (k, errs[k])
