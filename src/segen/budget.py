@@ -175,38 +175,24 @@ def _stress_from_friction(Dt: dict[str, dict[str, FloatArray]], norm: FloatArray
     return {i: {j: scale * Dt[i][j] - (p if i == j else 0.0) for j in XYZ} for i in XYZ}
 
 
-def _points(fd: FieldData, grid: FieldGrid) -> _Points:
+def _constitutive(fd: FieldData, ops: _Ops, Dt: dict[str, dict[str, FloatArray]],
+                  norm: FloatArray, phi: FloatArray, p: FloatArray
+                  ) -> tuple[dict[str, dict[str, FloatArray]], FloatArray, FloatArray]:
+    """Stress, segregation velocity and diffusivity at the points: as given, else from
+    segen's closures at ``gammadot = 2 |D|`` (chosen by name as in
+    :class:`segen.parameters.Closures`)."""
     F = fd.fields
-    ops = _Ops(grid)
-    zeros = np.zeros(fd.shape)
-    cells = {"x": F["u"], "y": F.get("v", zeros), "z": F["w"]}
-    fv = grid.finite_volume
-    walls = {}
-    if fv:
-        walls["x"] = _walls(fd, grid, "u", cells["x"])
-        walls["y"] = _walls(fd, grid, "v", cells["y"]) if "v" in F else (zeros[..., :1],) * 2
-        walls["z"] = (zeros[..., :1], zeros[..., :1])  # closed walls
-    vel = {j: ops.at_points(cells[j], walls.get(j)) for j in XYZ}
-    G: dict[str, dict[str, FloatArray]] = {i: {} for i in XYZ}
-    for j in XYZ:
-        gj = ops.grad(cells[j], walls.get(j))
-        for i in XYZ:
-            G[i][j] = gj[i]
-    phi = ops.at_points(F["phi_s"])  # adjacent cell's value on the walls
-    Phi = ops.at_points(F["solids_fraction"])
-    p = ops.at_points(F["p"], _walls(fd, grid, "p", F["p"]) if fv else None)
     prm = fd.parameters
     m = prm.material
-    need_closure = ("mu" not in F and not any(n.startswith("T_") for n in F)) or \
-        "f_sl" not in F or "D_sl" not in F
-    Dt = {i: {j: 0.5 * (G[i][j] + G[j][i]) for j in XYZ} for i in XYZ}
-    norm = np.sqrt(0.5 * sum(Dt[i][j] ** 2 for i in XYZ for j in XYZ))
+    given_stress = any(n.startswith("T_") for n in F)
+    need_closure = ("mu" not in F and not given_stress) or "f_sl" not in F or "D_sl" not in F
     gd = 2.0 * norm  # gammadot = 2 |D|: |du/dz| in simple shear
     dbar = mean_diameter(phi, m.d_large, m.size_ratio)
     if need_closure and np.min(p) <= 0.0:
         raise InputError(f"p: must be > 0 where mu, f_sl or D_sl are computed from the "
                          f"closures (minimum {np.min(p):.6g} Pa)")
-    if any(n.startswith("T_") for n in F):
+    if given_stress:
+        zeros = np.zeros(phi.shape)
         T = {i: {j: zeros for j in XYZ} for i in XYZ}
         for i in XYZ:
             for j in XYZ:
@@ -236,9 +222,35 @@ def _points(fd: FieldData, grid: FieldGrid) -> _Points:
         D = ops.at_points(F["D_sl"])
     else:
         D = _DIFFUSIVITY_LAWS[prm.closures.diffusivity](gd, dbar, prm)
+    return T, f, D
+
+
+def _points(fd: FieldData, grid: FieldGrid) -> _Points:
+    F = fd.fields
+    ops = _Ops(grid)
+    zeros = np.zeros(fd.shape)
+    cells = {"x": F["u"], "y": F.get("v", zeros), "z": F["w"]}
+    fv = grid.finite_volume
+    walls = {}
+    if fv:
+        walls["x"] = _walls(fd, grid, "u", cells["x"])
+        walls["y"] = _walls(fd, grid, "v", cells["y"]) if "v" in F else (zeros[..., :1],) * 2
+        walls["z"] = (zeros[..., :1], zeros[..., :1])  # closed walls
+    vel = {j: ops.at_points(cells[j], walls.get(j)) for j in XYZ}
+    G: dict[str, dict[str, FloatArray]] = {i: {} for i in XYZ}
+    for j in XYZ:
+        gj = ops.grad(cells[j], walls.get(j))
+        for i in XYZ:
+            G[i][j] = gj[i]
+    phi = ops.at_points(F["phi_s"])  # adjacent cell's value on the walls
+    Phi = ops.at_points(F["solids_fraction"])
+    p = ops.at_points(F["p"], _walls(fd, grid, "p", F["p"]) if fv else None)
+    Dt = {i: {j: 0.5 * (G[i][j] + G[j][i]) for j in XYZ} for i in XYZ}
+    norm = np.sqrt(0.5 * sum(Dt[i][j] ** 2 for i in XYZ for j in XYZ))
+    T, f, D = _constitutive(fd, ops, Dt, norm, phi, p)
     q = None
     if "q_s_z" in F:
-        q = {d: ops.at_points(F[f"q_s_{d}"]) if f"q_s_{d}" in F else zeros_like_pts(phi)
+        q = {d: ops.at_points(F[f"q_s_{d}"]) if f"q_s_{d}" in F else np.zeros(phi.shape)
              for d in XYZ}
     if fv:
         z = np.broadcast_to(grid.z_faces, phi.shape)
@@ -252,11 +264,6 @@ def _points(fd: FieldData, grid: FieldGrid) -> _Points:
     return _Points(phi, Phi, vel, G, T, f, D, np.asarray(z), mask, q,
                    F["phi_s"], F["solids_fraction"], ke,
                    np.broadcast_to(grid.z, fd.shape))
-
-
-def zeros_like_pts(a: FloatArray) -> FloatArray:
-    """Zeros of the shape of ``a``."""
-    return np.zeros(a.shape)
 
 
 def _dot(a: dict[str, FloatArray], b: dict[str, FloatArray]) -> FloatArray:
