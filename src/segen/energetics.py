@@ -111,28 +111,33 @@ def rate_vector(model: ShearCell, y: FloatArray) -> FloatArray:
 
     Notes
     -----
-    With ``dzh = 1/N``, ``fq = model.face_quantities(y)``, ``Fr`` and ``Pi`` of
+    With ``dzh = 1/N``, the upward fluxes ``J_s = -f phi (1 - phi)`` and
+    ``J_d = -D dphi/dz`` of ``model.face_quantities(y)``, ``Fr`` and ``Pi`` of
     :mod:`segen.numbers`, interior faces ``k = 1 .. N-1``:
 
-    * ``Psi_gps = -sum_k (f phi (1 - phi))_k / u0 dzh``
-    * ``Psi_gpd = sum_k (D dphi/dz)_k / u0 dzh``
+    * ``Psi_gps = sum_k (J_s)_k / u0 dzh``
+    * ``Psi_gpd = -sum_k (J_d)_k / u0 dzh``
     * ``Sigma_k = Pi uh_wall tau_N / p0``; ``Psi_mu = Pi sum_{k=0}^{N} tau_k du_k / (p0 u0)``
-    * ``Psi_ks = -Fr^2 sum_k (f phi (1-phi))_k / u0 Delta(uh^2/2)_k``
-    * ``Psi_kd = Fr^2 sum_k (D dphi/dz)_k / u0 Delta(uh^2/2)_k``
+    * ``Psi_ks = Fr^2 sum_k (J_s)_k / u0 Delta(uh^2/2)_k``
+    * ``Psi_kd = -Fr^2 sum_k (J_d)_k / u0 Delta(uh^2/2)_k``
     * ``Sigma_ks = Pi phi_{N-1} uh_wall tau_N / p0``;
       ``Psi_mus = Pi sum_k tau_k Delta(phi uh)_k / p0``
     """
     prm = model.parameters
-    return np.asarray(_rate_kernel(np.asarray(y, dtype=np.float64), *model.kernel_args,
+    return np.asarray(_rate_kernel(np.asarray(y, dtype=np.float64), model.kernel_inputs,
                                    froude(prm) ** 2, stress_number(prm), prm.cell.p0))
 
 
 @njit(cache=True)
-def _rate_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, Fr2, Pi, p0):
-    """The terms of :func:`rate_vector` from the model's own face kernel."""
-    out = _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, False)
-    tau, du, seg, dif = out[4], out[5], out[8], out[9]
-    u0 = scalars[2]
+def _rate_kernel(y, k_in, Fr2, Pi, p0):
+    """The terms of :func:`rate_vector` from the model's own face kernel.
+
+    The fluxes ``J`` are positive upward (:class:`segen.model.FaceQuantities`).
+    """
+    faces = _face_kernel(y, k_in, False)[0]
+    tau, du = faces.stress, faces.velocity_jump
+    seg, dif = faces.segregation_flux, faces.diffusive_flux
+    u0 = k_in.u0
     N = y.size // 2
     uh_top = y[2 * N - 2]
     u_wall = uh_top + du[N] / u0
@@ -140,10 +145,10 @@ def _rate_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, Fr2, Pi, p0)
     for k in range(1, N):  # interior faces: cells k - 1 (below) and k (above)
         ul, ur = y[2 * k - 2], y[2 * k]
         dke = 0.5 * (ur * ur - ul * ul)
-        psi_gps -= seg[k] / u0
-        psi_gpd += dif[k] / u0
-        psi_ks -= seg[k] / u0 * dke
-        psi_kd += dif[k] / u0 * dke
+        psi_gps += seg[k] / u0
+        psi_gpd -= dif[k] / u0
+        psi_ks += seg[k] / u0 * dke
+        psi_kd -= dif[k] / u0 * dke
     for k in range(N + 1):  # all faces
         if k == 0:
             dphiu = y[1] * y[0]

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -36,7 +36,10 @@ from .parameters import Parameters
 from .rheology import friction_constants, friction_derivative_scalar, friction_scalar
 from .segregation import evaluate_law, law_constants
 
-__all__ = ["ShearCell", "FaceQuantities", "INITIAL_STATES", "STRESS_I_REG"]
+__all__ = [
+    "ShearCell", "FaceQuantities", "FaceDerivatives", "KernelInputs", "INITIAL_STATES",
+    "STRESS_I_REG",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -52,9 +55,75 @@ STRESS_I_REG = 1e-10
 INITIAL_STATES = ("graded", "mixed", "inverse")
 
 
-@dataclass(frozen=True)
-class FaceQuantities:
+class KernelInputs(NamedTuple):
+    """Everything the compiled kernels need besides the state, by name (SI units).
+
+    Built once by :class:`ShearCell` (:attr:`ShearCell.kernel_inputs`) and passed to
+    :func:`_face_kernel`, :func:`_rhs_kernel` and :func:`_jacobian_kernel`; numba
+    compiles it as a named tuple, so a compiled caller reads ``k_in.dz``.
+
+    Attributes
+    ----------
+    velocity_top : bool
+        True for a prescribed top velocity u(h) = u0, False for a prescribed stress.
+    stress_top : float
+        Top-wall stress mu0 p0 of a stress top [Pa].
+    u0 : float
+        Plate velocity, the velocity scale [m s-1].
+    dz : float
+        Cell width [m].
+    i_reg : float
+        ``I_reg`` of the start-from-rest regularisation [1] (:data:`STRESS_I_REG`).
+    a_u : float
+        ``h / (rho Phi u0^2)``: ``duh/dth = a_u dtau/dz`` [m Pa-1].
+    a_phi : float
+        ``h / u0``: ``dphi/dth = -a_phi dJ/dz`` [s].
+    d_large : float
+        Large-grain diameter d_l [m].
+    size_ratio : float
+        R = d_l / d_s [1].
+    chi_mu : float
+        Frictional asymmetry of the mixture [1].
+    pressure : ndarray
+        Face pressures p [Pa], shape (N + 1,).
+    sqrt_p_rho : ndarray
+        ``sqrt(p / rho_*)`` at the faces [m s-1].
+    friction : tuple of float
+        ``(I1, A, alpha, mu1, mu2, I0, mu_inf)`` of
+        :func:`segen.rheology.friction_constants`.
+    velocity_code, diffusivity_code : int
+        Codes of the closure laws (:func:`segen.segregation.law_constants`).
+    velocity_constants, diffusivity_constants : ndarray
+        Constants of those laws.
+    """
+
+    velocity_top: bool
+    stress_top: float
+    u0: float
+    dz: float
+    i_reg: float
+    a_u: float
+    a_phi: float
+    d_large: float
+    size_ratio: float
+    chi_mu: float
+    pressure: FloatArray
+    sqrt_p_rho: FloatArray
+    friction: tuple[float, ...]
+    velocity_code: int
+    velocity_constants: FloatArray
+    diffusivity_code: int
+    diffusivity_constants: FloatArray
+
+
+class FaceQuantities(NamedTuple):
     """Stresses and fluxes at the N + 1 faces (SI units).
+
+    Returned by :meth:`ShearCell.face_quantities` and, as a compiled named tuple, by
+    the face kernel to the right-hand side, the Jacobian and the energetics.
+
+    Fluxes are positive **upward** (along +z): ``J`` is the volume flux of small grains
+    relative to the mixture, and ``dphi/dt = -dJ/dz``.
 
     Attributes
     ----------
@@ -65,10 +134,10 @@ class FaceQuantities:
     inertial : I [1].
     stress : tau [Pa] (tau = mu0 p0 at a stress top).
     velocity_jump : u_right - u_left across each face [m s-1]; wall faces use the wall velocity.
-    segregation_velocity : f [m s-1].
+    segregation_velocity : f [m s-1] (positive: small grains move down).
     diffusivity : D [m2 s-1].
-    segregation_flux : f phi (1 - phi) [m s-1] (0 at walls, which carry zero total flux).
-    diffusive_flux : D dphi/dz [m s-1] (0 at walls).
+    segregation_flux : ``-f phi (1 - phi)`` [m s-1] (0 at walls, which carry zero total flux).
+    diffusive_flux : ``-D dphi/dz`` [m s-1] (0 at walls).
     """
 
     shear_rate: FloatArray
@@ -85,8 +154,25 @@ class FaceQuantities:
 
     @property
     def total_flux(self) -> FloatArray:
-        """``f phi (1 - phi) + D dphi/dz`` [m s-1]; dphi/dt is its divergence."""
+        """``J = -f phi (1 - phi) - D dphi/dz`` [m s-1], upward; dphi/dt = -dJ/dz."""
         return self.segregation_flux + self.diffusive_flux
+
+
+class FaceDerivatives(NamedTuple):
+    """Derivatives of the face stress and flux that the analytic Jacobian needs.
+
+    Attributes
+    ----------
+    stress_shear_rate : d tau / d gammadot [Pa s] (0 where undefined).
+    stress_phi : d tau / d phi_f [Pa].
+    flux_shear_rate : d J / d gammadot at fixed dphi/dz [m] (0 at walls).
+    flux_phi : d J / d phi_f at fixed dphi/dz [m s-1] (0 at walls).
+    """
+
+    stress_shear_rate: FloatArray
+    stress_phi: FloatArray
+    flux_shear_rate: FloatArray
+    flux_phi: FloatArray
 
 
 class ShearCell:
@@ -137,19 +223,19 @@ class ShearCell:
         self._sqrt_p_rho = np.sqrt(self.pressure / m.grain_density)
         self._stress_top = c.mu0 * c.p0
         self._jac_pattern = self._band_pattern()
-        # Arguments of the compiled face kernel (few, to keep the call cheap): scalars,
-        # face pressures, constants of the laws.
         cl = parameters.closures
         vcode, vconst = law_constants("velocity", cl.segregation_velocity, parameters)
         dcode, dconst = law_constants("diffusivity", cl.diffusivity, parameters)
-        scalars = np.array([
-            float(self.velocity_top), self._stress_top, self.u0, self.grid.dz,
-            self.stress_regularisation, float(vcode), float(dcode), self.a_u, self.a_phi,
-        ])
-        consts = np.array([m.d_large, m.size_ratio, m.chi_mu, m.grain_density,
-                           *friction_constants(parameters.rheology)])
-        #: (scalars, p, sqrt(p/rho), constants, velocity-law constants, diffusivity-law ones)
-        self.kernel_args = (scalars, self.pressure, self._sqrt_p_rho, consts, vconst, dconst)
+        #: The named inputs of the compiled kernels.
+        self.kernel_inputs = KernelInputs(
+            velocity_top=self.velocity_top, stress_top=self._stress_top, u0=self.u0,
+            dz=self.grid.dz, i_reg=self.stress_regularisation, a_u=self.a_u,
+            a_phi=self.a_phi, d_large=m.d_large, size_ratio=m.size_ratio, chi_mu=m.chi_mu,
+            pressure=self.pressure, sqrt_p_rho=self._sqrt_p_rho,
+            friction=tuple(float(x) for x in friction_constants(parameters.rheology)),
+            velocity_code=int(vcode), velocity_constants=vconst,
+            diffusivity_code=int(dcode), diffusivity_constants=dconst,
+        )
 
     # --- state --------------------------------------------------------------------
     def split(self, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -212,9 +298,7 @@ class ShearCell:
     # --- face quantities ----------------------------------------------------------
     def face_quantities(self, y: ArrayLike) -> FaceQuantities:
         """Stresses and fluxes at all faces for the state ``y`` (SI units)."""
-        out = _face_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args, False)
-        gd, phif, dphi, inert, tau, du, f, D, seg, dif = out[:10]
-        return FaceQuantities(gd, phif, dphi, self.pressure, inert, tau, du, f, D, seg, dif)
+        return _face_kernel(np.asarray(y, dtype=np.float64), self.kernel_inputs, False)[0]
 
     # --- evolution ------------------------------------------------------------------
     def rhs(self, t: float, y: FloatArray) -> FloatArray:
@@ -224,7 +308,7 @@ class ShearCell:
         ``dphi/dth = a_phi (F_{j+1/2} - F_{j-1/2}) / dz`` with the face quantities of
         :meth:`face_quantities` (computed in :func:`_rhs_kernel`).
         """
-        return _rhs_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args)
+        return _rhs_kernel(np.asarray(y, dtype=np.float64), self.kernel_inputs)
 
     def jacobian_banded(self, t: float, y: FloatArray) -> FloatArray:
         """Jacobian in LAPACK banded storage ``ab[u + i - j, j] = J[i, j]``, shape (7, 2N).
@@ -233,7 +317,7 @@ class ShearCell:
         respect to the unknowns of the two cells beside each face
         (:func:`_jacobian_kernel`).
         """
-        return _jacobian_kernel(np.asarray(y, dtype=np.float64), *self.kernel_args)
+        return _jacobian_kernel(np.asarray(y, dtype=np.float64), self.kernel_inputs)
 
     def _band_pattern(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         n = self.n_unknowns
@@ -275,24 +359,27 @@ class ShearCell:
 
 
 @njit(cache=True)
-def _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, derivatives):
+def _face_kernel(y, k_in, derivatives):
     """Face stresses, fluxes and (optionally) their derivatives, one loop over faces.
 
-    ``y`` is the interleaved state; the other arguments are :attr:`ShearCell.kernel_args`.
+    ``y`` is the interleaved state, ``k_in`` the :class:`KernelInputs` of the model.
+    Returns ``(faces, slopes)``: a :class:`FaceQuantities` and a
+    :class:`FaceDerivatives` (empty arrays unless ``derivatives``).
     The constitutive laws are the compiled scalar functions of :mod:`segen.rheology`
     and :mod:`segen.segregation`. Face k has cell k - 1 below and cell k above; at a
     wall the velocity gradient is taken across the half cell and phi is the adjacent
     cell's. ``tau = mubar(I_e) p I / I_e`` (start-from-rest regularisation,
     :data:`STRESS_I_REG`); at a stress top ``tau_N = mu0 p0`` and the shear rate there
-    is undefined (NaN).
+    is undefined (NaN). Fluxes are positive upward: ``J = -f phi (1 - phi) - D dphi/dz``.
     """
     N = y.size // 2
-    velocity_top = scalars[0] != 0.0
-    stress_top, u0, dz, i_reg = scalars[1], scalars[2], scalars[3], scalars[4]
-    vcode, dcode = int(scalars[5]), int(scalars[6])
-    d_l, R, chi = consts[0], consts[1], consts[2]  # consts[3] is rho (in sqrt_p_rho)
-    I1, A, alpha, mu1, mu2, I0, mu_inf = (consts[4], consts[5], consts[6], consts[7],
-                                          consts[8], consts[9], consts[10])
+    velocity_top = k_in.velocity_top
+    dz, u0, i_reg = k_in.dz, k_in.u0, k_in.i_reg
+    p, sqrt_p_rho = k_in.pressure, k_in.sqrt_p_rho
+    d_l, R, chi = k_in.d_large, k_in.size_ratio, k_in.chi_mu
+    fc = k_in.friction
+    vcode, vconst = k_in.velocity_code, k_in.velocity_constants
+    dcode, dconst = k_in.diffusivity_code, k_in.diffusivity_constants
     R_mu = 1.0 / (1.0 - chi)
     dd = -d_l * (1.0 - 1.0 / R)
     M = N + 1
@@ -301,7 +388,7 @@ def _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, derivatives)
     seg, dif = np.zeros(M), np.zeros(M)
     nd = M if derivatives else 0
     dtau_dgd, dtau_dphi = np.zeros(nd), np.zeros(nd)
-    dF_dgd, dF_dphif = np.zeros(nd), np.zeros(nd)
+    dJ_dgd, dJ_dphi = np.zeros(nd), np.zeros(nd)
     u_top = 1.0 if velocity_top else y[2 * N - 2]
     for k in range(M):
         if k == 0:
@@ -319,7 +406,7 @@ def _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, derivatives)
         if k == N and not velocity_top:
             gd[k] = math.nan
             inert[k] = math.nan
-            tau[k] = stress_top
+            tau[k] = k_in.stress_top
             f[k] = math.nan
             D[k] = math.nan
             continue
@@ -329,7 +416,7 @@ def _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, derivatives)
         inert[k] = I
         ie = math.sqrt(I * I + i_reg * i_reg)
         sgn = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
-        mu = friction_scalar(ie, I1, A, alpha, mu1, mu2, I0, mu_inf)
+        mu = friction_scalar(ie, *fc)
         odd = sgn * I / ie if ie > 0.0 else sgn
         pref = (1.0 - chi * pf) * R_mu
         tau[k] = pref * mu * p[k] * odd
@@ -340,10 +427,10 @@ def _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, derivatives)
         wall = k == 0 or k == N
         mix = pf * (1.0 - pf)
         if not wall:
-            seg[k] = fv * mix
-            dif[k] = Dv * dp
+            seg[k] = -fv * mix
+            dif[k] = -Dv * dp
         if derivatives:
-            dmu = friction_derivative_scalar(ie, I1, A, alpha, mu1, mu2, I0, mu_inf)
+            dmu = friction_derivative_scalar(ie, *fc)
             # d/dI [mu(I_e) I / I_e] = mu'(I_e) (I/I_e)^2 + mu(I_e) I_reg^2 / I_e^3
             if ie > 0.0:
                 dg_dI = dmu * (I / ie) ** 2 + mu * i_reg * i_reg / ie**3
@@ -357,41 +444,44 @@ def _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, derivatives)
                 -chi * mu * odd + (1.0 - chi * pf) * sgn * dg_dI * dI_dphi
             )
             if not wall:
-                dF_dgd[k] = df_dg * mix + dD_dg * dp
-                dF_dphif[k] = df_dp * mix + fv * (1.0 - 2.0 * pf) + dD_dp * dp
-    return (gd, phif, dphi, inert, tau, du, f, D, seg, dif,
-            dtau_dgd, dtau_dphi, dF_dgd, dF_dphif)
+                dJ_dgd[k] = -(df_dg * mix + dD_dg * dp)
+                dJ_dphi[k] = -(df_dp * mix + fv * (1.0 - 2.0 * pf) + dD_dp * dp)
+    faces = FaceQuantities(gd, phif, dphi, p, inert, tau, du, f, D, seg, dif)
+    return faces, FaceDerivatives(dtau_dgd, dtau_dphi, dJ_dgd, dJ_dphi)
 
 
 @njit(cache=True)
-def _rhs_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst):
+def _rhs_kernel(y, k_in):
     """The right-hand side: the divergence of the face stress and flux."""
-    out = _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, False)
-    tau, seg, dif = out[4], out[8], out[9]
-    a_u, a_phi, dz = scalars[7], scalars[8], scalars[3]
+    faces = _face_kernel(y, k_in, False)[0]
+    tau, J = faces.stress, faces.segregation_flux + faces.diffusive_flux
+    a_u, a_phi, dz = k_in.a_u, k_in.a_phi, k_in.dz
     N = y.size // 2
     dy = np.empty(2 * N)
     for j in range(N):
         dy[2 * j] = a_u * (tau[j + 1] - tau[j]) / dz
-        dy[2 * j + 1] = a_phi * ((seg[j + 1] + dif[j + 1]) - (seg[j] + dif[j])) / dz
+        dy[2 * j + 1] = -a_phi * (J[j + 1] - J[j]) / dz
     return dy
 
 
 @njit(cache=True)
-def _jacobian_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst):
+def _jacobian_kernel(y, k_in):
     """Banded Jacobian (3 sub-, 3 super-diagonals) from the face derivatives.
 
     Face k lies between cell k - 1 (L, below) and cell k (R, above). For each face the
     stress and flux depend on (uh, phi) of L and R through the shear rate
     ``gd = u0 (uh_R - uh_L) / spacing`` and ``phi_f``, ``dphi/dz``. Row j of the
-    Jacobian is ``a [dG_{j+1} - dG_j] / dz``. Wall faces have one neighbour; the
+    Jacobian is ``a_u [dtau_{j+1} - dtau_j] / dz`` for uh and
+    ``-a_phi [dJ_{j+1} - dJ_j] / dz`` for phi. Wall faces have one neighbour; the
     wall fluxes are zero.
     """
-    out = _face_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst, True)
-    D, dtau_dgd, dtau_dphi, dF_dgd, dF_dphif = out[7], out[10], out[11], out[12], out[13]
+    faces, slopes = _face_kernel(y, k_in, True)
+    D = faces.diffusivity
+    dtau_dgd, dtau_dphi = slopes.stress_shear_rate, slopes.stress_phi
+    dJ_dgd, dJ_dphi = slopes.flux_shear_rate, slopes.flux_phi
     N = y.size // 2
-    u0, dz, a_u, a_phi = scalars[2], scalars[3], scalars[7], scalars[8]
-    au, ap = a_u / dz, a_phi / dz
+    u0, dz = k_in.u0, k_in.dz
+    au, ap = k_in.a_u / dz, -k_in.a_phi / dz
     up = 3
     ab = np.zeros((7, 2 * N))
     for k in range(N + 1):
@@ -408,17 +498,18 @@ def _jacobian_kernel(y, scalars, p, sqrt_p_rho, consts, vconst, dconst):
         t_uL = -dtau_dgd[k] * g_u if k > 0 else 0.0
         t_pL, t_pR = dtau_dphi[k] * wL, dtau_dphi[k] * wR
         wall = k == 0 or k == N
-        F_uR = 0.0 if wall else dF_dgd[k] * g_u
-        F_uL = -F_uR
-        F_pL = 0.0 if wall else dF_dphif[k] * 0.5 - D[k] / dz
-        F_pR = 0.0 if wall else dF_dphif[k] * 0.5 + D[k] / dz
+        # J = -f phi (1 - phi) - D dphi/dz with dphi/dz = (phi_R - phi_L) / dz
+        J_uR = 0.0 if wall else dJ_dgd[k] * g_u
+        J_uL = -J_uR
+        J_pL = 0.0 if wall else dJ_dphi[k] * 0.5 + D[k] / dz
+        J_pR = 0.0 if wall else dJ_dphi[k] * 0.5 - D[k] / dz
         # face k enters row k - 1 (cell below) with +, row k (cell above) with -
         for cell, sign in ((k - 1, 1.0), (k, -1.0)):
             if cell < 0 or cell >= N:
                 continue
             ru, rp = 2 * cell, 2 * cell + 1
-            for col_cell, tu, tp, fu, fp in ((k - 1, t_uL, t_pL, F_uL, F_pL),
-                                             (k, t_uR, t_pR, F_uR, F_pR)):
+            for col_cell, tu, tp, fu, fp in ((k - 1, t_uL, t_pL, J_uL, J_pL),
+                                             (k, t_uR, t_pR, J_uR, J_pR)):
                 if col_cell < 0 or col_cell >= N:
                     continue
                 cu, cp = 2 * col_cell, 2 * col_cell + 1
