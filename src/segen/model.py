@@ -32,6 +32,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from .grid import Grid
+from .options import INITIAL_STATES
 from .parameters import Parameters
 from .rheology import friction_constants, friction_derivative_scalar, friction_scalar
 from .segregation import evaluate_law, law_constants
@@ -51,8 +52,6 @@ FloatArray = NDArray[np.float64]
 #: large) viscosity at rest. Where ``I >> I_reg`` the relative change of ``tau`` is
 #: ``(I_reg / I)^2 / 2``: 5e-15 at the smallest steady I of the paper's runs (1e-3).
 STRESS_I_REG = 1e-10
-
-INITIAL_STATES = ("graded", "mixed", "inverse")
 
 
 class KernelInputs(NamedTuple):

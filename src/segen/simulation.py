@@ -29,16 +29,15 @@ import logging
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 import xarray as xr
-from numpy.typing import ArrayLike
 
 from . import __version__
 from .energetics import ATTRS, ENERGIES, RATES, energies, energy_change, rate_vector
-from .model import STRESS_I_REG, ShearCell
+from .model import ShearCell
 from .numbers import (
     degree_of_mixing,
     froude,
@@ -49,16 +48,18 @@ from .numbers import (
     stress_number,
     time_scales,
 )
+from .options import RunOptions, RunSummary
 from .parameters import Parameters
 from .solver import Integration, SignChange, integrate
 
 __all__ = [
-    "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS", "RUN_OPTIONS",
+    "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS",
     "check_run_options", "resolved_options",
 ]
 
 log = logging.getLogger(__name__)
-DEFAULT_CELLS = 200
+#: Default resolution (the default of :attr:`segen.options.RunOptions.n_cells`).
+DEFAULT_CELLS = RunOptions().n_cells
 #: Safety factor of the steady-state criterion.
 STEADY_SAFETY = 3.0
 #: Relative balance that defines "reached equilibrium" (see :func:`equilibrium_time`).
@@ -112,18 +113,10 @@ def equilibrium_time(
 
 def simulate(
     parameters: Parameters,
+    options: RunOptions | None = None,
     *,
-    n_cells: int = DEFAULT_CELLS,
-    initial: str | ArrayLike | Callable[[np.ndarray], ArrayLike] = "graded",
-    method: str = "BandedBDF",
-    rtol: float = 1e-8,
-    atol: float | None = None,
-    steady_tol: float = 1e-9,
-    t_max: float = 1e8,
-    outputs_per_decade: int = 20,
-    max_wall_time: float | None = None,
-    stress_regularisation: float = STRESS_I_REG,
     progress: Callable[[float], None] | None = None,
+    **overrides: Any,
 ) -> xr.Dataset:
     """Shear a layer from rest until segregation and remixing balance.
 
@@ -131,53 +124,33 @@ def simulate(
     ----------
     parameters : Parameters
         The run (see :func:`segen.parameters.paper_parameters`).
-    n_cells : int
-        Number of finite-volume cells N.
-    initial : str, array_like or callable
-        Initial concentration (see :meth:`ShearCell.initial_state`); velocity at rest.
-    method : {"BandedBDF", "BDF", "Radau", "LSODA"}
-        Stiff integrator: :class:`segen.bdf.BandedBDF` (default; scipy's BDF algorithm,
-        step for step, with compiled banded linear algebra) or one of scipy's.
-    rtol, atol : float
-        Integrator tolerances (``atol`` defaults to ``rtol / 100``) [1].
-    steady_tol : float
-        Accuracy wanted of the steady fields; sets the stopping criterion [1].
-    t_max : float
-        Time limit [th].
-    outputs_per_decade : int
-        Log-spaced output times from th = 1e-3.
-    max_wall_time : float, optional
-        Wall-clock limit [s].
-    stress_regularisation : float
-        ``I_reg`` of the start-from-rest regularisation (:data:`segen.model.STRESS_I_REG`).
+    options : RunOptions, optional
+        Resolution, initial state, integrator, tolerances and stopping rule (the
+        defaults of :class:`segen.options.RunOptions` if omitted).
     progress : callable, optional
         Called with th after every step.
+    **overrides
+        Fields of :class:`~segen.options.RunOptions` (``n_cells=400, rtol=1e-6``)
+        replacing those of ``options``.
 
     Returns
     -------
     xarray.Dataset
         Fields ``u`` [m s-1], ``phi`` [1] on (time, z); energies, budget terms and
         rates on time; cumulative integrals ``int_<term>``; budget residuals; a JSON
-        ``summary`` attribute (also returned by :func:`segen.io.summary_of`).
+        ``summary`` attribute (a :class:`~segen.options.RunSummary`, read back by
+        :func:`segen.io.summary_of`).
 
     Raises
     ------
+    segen.errors.InputError
+        For an unknown option or a value out of its range.
     segen.solver.SolverError
         If the integrator fails (the message says when, why and what to try).
     """
-    if not (rtol > 0 and math.isfinite(rtol)):
-        raise ValueError(f"rtol = {rtol!r} must be positive")
-    if atol is None:
-        atol = rtol * 1e-2
-    if not (atol > 0 and math.isfinite(atol)):
-        raise ValueError(f"atol = {atol!r} must be positive")
-    if not (steady_tol > 0):
-        raise ValueError(f"steady_tol = {steady_tol!r} must be positive")
-    if not (t_max > 0):
-        raise ValueError(f"t_max = {t_max!r} must be positive")
-    if int(n_cells) != n_cells:
-        raise ValueError(f"n_cells = {n_cells!r} must be an integer")
-    model = ShearCell(parameters, n_cells, stress_regularisation)
+    opts = RunOptions.from_mapping(overrides, base=options).resolved()
+    assert opts.atol is not None  # resolved() fills it in
+    model = ShearCell(parameters, opts.n_cells, opts.stress_regularisation)
     pe_cell = model.cell_peclet()
     if pe_cell > 2.0:
         warnings.warn(
@@ -187,10 +160,11 @@ def simulate(
             ResolutionWarning,
             stacklevel=2,
         )
-    y0 = model.initial_state(initial)
+    y0 = model.initial_state(opts.initial_profile)
     ts = time_scales(parameters).nondimensional()
     T_u, T_phi = max(ts["momentum"], 1e-3), ts["relaxation"]
     t_min = 10.0 * T_u
+    steady_tol, t_max = opts.steady_tol, opts.t_max
 
     checkpoints: list[tuple[float, float]] = []  # (th, max |dphi/dth|) as th doubles
 
@@ -215,55 +189,31 @@ def simulate(
     def psi_gpd(t: float, y: np.ndarray) -> float:
         return float(rate_vector(model, y)[1])
 
-    n_dec = max(1, int(outputs_per_decade))
+    n_dec = opts.outputs_per_decade
     first = min(-3.0, math.log10(t_max) - 1.0)
     out_t = np.logspace(first, math.log10(t_max), int(n_dec * (math.log10(t_max) - first)) + 1)
     res = integrate(
-        model.rhs, y0, t_max=t_max, output_times=out_t, method=method, rtol=rtol, atol=atol,
-        jac=model.jacobian, jac_banded=model.jacobian_banded, bandwidth=model.bandwidth,
-        steady=steady, integrand=lambda t, y: rate_vector(model, y),
+        model.rhs, y0, t_max=t_max, output_times=out_t, method=opts.method, rtol=opts.rtol,
+        atol=opts.atol, jac=model.jacobian, jac_banded=model.jacobian_banded,
+        bandwidth=model.bandwidth, steady=steady,
+        integrand=lambda t, y: rate_vector(model, y),
         sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min, component=1)],
-        max_wall_time=max_wall_time, progress=progress,
+        max_wall_time=opts.max_wall_time, progress=progress,
     )
-    options = dict(n_cells=model.n_cells, method=method, rtol=rtol, atol=atol,
-                   steady_tol=steady_tol, t_max=t_max, outputs_per_decade=outputs_per_decade,
-                   max_wall_time=max_wall_time, stress_regularisation=stress_regularisation,
-                   initial=initial if isinstance(initial, str) else "user profile")
-    return _dataset(model, res, options)
+    return _dataset(model, res, opts)
 
 
-#: Options of :func:`simulate` that a config or study file may set, with their types.
-RUN_OPTIONS: dict[str, tuple[type, ...]] = {
-    "n_cells": (int,), "initial": (str,), "method": (str,), "rtol": (int, float),
-    "atol": (int, float, type(None)), "steady_tol": (int, float), "t_max": (int, float),
-    "outputs_per_decade": (int,), "max_wall_time": (int, float, type(None)),
-    "stress_regularisation": (int, float),
-}
+def check_run_options(options: Mapping[str, Any]) -> None:
+    """Raise an :class:`~segen.errors.InputError` for an unknown, mistyped or
+    out-of-range option (:meth:`segen.options.RunOptions.from_mapping`)."""
+    RunOptions.from_mapping(options)
 
 
-def check_run_options(options: dict[str, Any]) -> None:
-    """Raise a ValueError naming the first unknown or mistyped option of :func:`simulate`."""
-    for key, value in options.items():
-        if key not in RUN_OPTIONS:
-            raise ValueError(f"unknown run option {key!r} (known: {', '.join(RUN_OPTIONS)})")
-        if isinstance(value, bool) or not isinstance(value, RUN_OPTIONS[key]):
-            raise ValueError(f"run option {key} = {value!r} has the wrong type")
-
-
-def resolved_options(options: dict[str, Any]) -> dict[str, Any]:
-    """The options :func:`simulate` will use: ``options`` over its defaults.
-
-    These are stored in every run's summary, so that a study can tell whether a
-    finished file was made with the options it asks for.
-    """
-    import inspect
-
-    sig = inspect.signature(simulate)
-    out = {k: sig.parameters[k].default for k in RUN_OPTIONS}
-    out.update(options)
-    if out["atol"] is None:
-        out["atol"] = out["rtol"] * 1e-2
-    return out
+def resolved_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The options :func:`simulate` will use, ``options`` over the defaults, as stored
+    in every run's summary (so that a study can tell whether a finished file was made
+    with the options it asks for)."""
+    return RunOptions.from_mapping(options).resolved().to_dict()
 
 
 def _budget_residual(dE: np.ndarray, I: np.ndarray, I_abs: np.ndarray, signs: list[float],
@@ -280,7 +230,7 @@ def _budget_residual(dE: np.ndarray, I: np.ndarray, I_abs: np.ndarray, signs: li
     return np.asarray(r)
 
 
-def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.Dataset:
+def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Dataset:
     prm = model.parameters
     h, u0, N = model.depth, prm.cell.u0, model.n_cells
     t = res.t
@@ -339,58 +289,49 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
     fq_end = model.face_quantities(res.y[-1])
     phase = res.crossings.get("phase", [])
     Egp, Ek, Eks = (float(x) for x in E[-1])
-    summary: dict[str, Any] = {
-        "mu0": prm.cell.mu0,
-        "size_ratio": prm.material.size_ratio,
-        "h": h,
-        "t_end": float(t[-1]),
-        "t_end_s": float(t[-1] * h / u0),
-        "steady": res.steady,
-        "status": res.status,
-        "E_gp": Egp,
-        "E_k": Ek,
-        "E_k_species": Eks,
-        "Ri": float(richardson(Egp, Ek)),
-        "E_gp_fraction": Egp / (Egp + Ek),
-        "M": float(v["M"][1][-1]),
-        "mass_error": (mass1 - mass0) / mass0,
-        "n_cells": N,
-        "wall_time_s": res.wall_time,
-        "nfev": res.nfev,
-        "njev": res.njev,
-        "nlu": res.nlu,
-        "n_steps": res.n_steps,
-        "method": res.method,
-        "rtol": res.rtol,
-        "atol": res.atol,
-        "steady_tol": options["steady_tol"],
-        "t_max": options["t_max"],
-        "initial": options["initial"],
-        "outputs_per_decade": options["outputs_per_decade"],
-        "max_wall_time": options["max_wall_time"],
-        "stress_regularisation": options["stress_regularisation"],
-        "Pe": peclet(prm),
-        "Sc": schmidt(prm),
-        "Sc_tangent": schmidt(prm, "tangent"),
-        "Pe_sr": segregation_rheology_peclet(prm),
-        "Pe_sr_tangent": segregation_rheology_peclet(prm, "tangent"),
-        "Fr": froude(prm),
-        "Pi": stress_number(prm),
-        "phase_time": phase[0] if phase else None,
-        "ke_equilibrium_time": equilibrium_time(t[1:], (R[:, 2] - R[:, 3])[1:],
-                                                (R[:, 2] + R[:, 3])[1:]),
-        "gpe_equilibrium_time": equilibrium_time(t[1:], (R[:, 0] - R[:, 1])[1:],
-                                                 (np.abs(R[:, 0]) + np.abs(R[:, 1]))[1:]),
-        "budget_residual_gp": float(ds["budget_residual_gp"].values[-1]),
-        "budget_residual_k": float(ds["budget_residual_k"].values[-1]),
-        "budget_residual_ks": float(ds["budget_residual_ks"].values[-1]),
-        "wall_stress": float(fq_end.stress[-1] / prm.cell.p0),
-        "inertial_min": float(np.nanmin(fq_end.inertial[1:-1])),
-        "inertial_max": float(np.nanmax(fq_end.inertial[1:-1])),
-        "phi_min": float(phi.min()),
-        "phi_max": float(phi.max()),
-        "cell_peclet": model.cell_peclet(),
-    }
+    summary = RunSummary(
+        mu0=prm.cell.mu0,
+        size_ratio=prm.material.size_ratio,
+        h=h,
+        t_end=float(t[-1]),
+        t_end_s=float(t[-1] * h / u0),
+        steady=res.steady,
+        status=res.status,
+        E_gp=Egp,
+        E_k=Ek,
+        E_k_species=Eks,
+        Ri=float(richardson(Egp, Ek)),
+        E_gp_fraction=Egp / (Egp + Ek),
+        M=float(v["M"][1][-1]),
+        mass_error=(mass1 - mass0) / mass0,
+        wall_time_s=res.wall_time,
+        nfev=res.nfev,
+        njev=res.njev,
+        nlu=res.nlu,
+        n_steps=res.n_steps,
+        Pe=peclet(prm),
+        Sc=schmidt(prm),
+        Sc_tangent=schmidt(prm, "tangent"),
+        Pe_sr=segregation_rheology_peclet(prm),
+        Pe_sr_tangent=segregation_rheology_peclet(prm, "tangent"),
+        Fr=froude(prm),
+        Pi=stress_number(prm),
+        phase_time=phase[0] if phase else None,
+        ke_equilibrium_time=equilibrium_time(t[1:], (R[:, 2] - R[:, 3])[1:],
+                                             (R[:, 2] + R[:, 3])[1:]),
+        gpe_equilibrium_time=equilibrium_time(t[1:], (R[:, 0] - R[:, 1])[1:],
+                                              (np.abs(R[:, 0]) + np.abs(R[:, 1]))[1:]),
+        budget_residual_gp=float(ds["budget_residual_gp"].values[-1]),
+        budget_residual_k=float(ds["budget_residual_k"].values[-1]),
+        budget_residual_ks=float(ds["budget_residual_ks"].values[-1]),
+        wall_stress=float(fq_end.stress[-1] / prm.cell.p0),
+        inertial_min=float(np.nanmin(fq_end.inertial[1:-1])),
+        inertial_max=float(np.nanmax(fq_end.inertial[1:-1])),
+        phi_min=float(phi.min()),
+        phi_max=float(phi.max()),
+        cell_peclet=model.cell_peclet(),
+        options=options,
+    ).to_dict()
     ds.attrs = {
         "title": "segen shear-cell run",
         "Conventions": "CF-1.8",
@@ -398,7 +339,7 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
         "segen_version": __version__,
         "history": f"{time.strftime('%Y-%m-%dT%H:%M:%S')} segen.simulate",
         "parameters": prm.to_json(),
-        "initial_state": options["initial"],
+        "initial_state": summary["initial"],
         "stress_regularisation": model.stress_regularisation,
         "solver": json.dumps({k: summary[k] for k in ("method", "rtol", "atol", "nfev", "njev",
                                                       "nlu", "n_steps", "status")}),
