@@ -154,3 +154,97 @@ def test_jacobian_at_rest_with_the_start_regularisation():
     Jfd = fd_jacobian(model, y, eps=1e-9)
     scale = np.abs(Jfd).max(axis=1, keepdims=True)
     assert np.all(np.abs(J - Jfd) <= 1e-5 * scale)
+
+
+# --- consistency: the model's right-hand side against one assembled from the public laws
+
+
+def numpy_rhs(model: ShearCell, y: np.ndarray) -> np.ndarray:
+    """``dy/dth`` assembled in plain numpy from the public vectorised laws.
+
+    Written from the equations of ``docs/model.md`` (sections 1-3), independently of
+    the compiled kernel: face values, wall treatment, regularised stress, upward flux.
+    """
+    from segen.rheology import bidisperse_friction, friction, inertial_number
+    from segen.segregation import (
+        diffusivity_utter_behringer2004,
+        mean_diameter,
+        reference_state,
+        segregation_velocity_trewhela2021,
+    )
+
+    prm = model.parameters
+    m, c, cl = prm.material, prm.cell, prm.closures
+    N, h = model.n_cells, prm.depth
+    dz = h / N
+    z = np.arange(N + 1) * dz
+    p = np.full(N + 1, c.p0)
+    if c.pressure == "lithostatic":
+        p = c.p0 + m.grain_density * m.solids_fraction * m.gravity * (h - z)
+    uh, phi = y[0::2], y[1::2]
+    u = uh * c.u0
+    u_top = c.u0 if c.top == "velocity" else u[-1]
+    du = np.concatenate([[u[0]], np.diff(u), [u_top - u[-1]]])
+    spacing = np.full(N + 1, dz)
+    spacing[[0, -1]] = 0.5 * dz
+    gd = du / spacing
+    phif = np.concatenate([[phi[0]], 0.5 * (phi[1:] + phi[:-1]), [phi[-1]]])
+    dphi = np.concatenate([[0.0], np.diff(phi) / dz, [0.0]])
+    dbar = mean_diameter(phif, m.d_large, m.size_ratio)
+    inert = inertial_number(gd, dbar, p, m.grain_density)
+    i_reg = model.stress_regularisation
+    ie = np.sqrt(inert**2 + i_reg**2)
+    mubar = bidisperse_friction(friction(ie, prm.rheology), phif, m.chi_mu)
+    tau = mubar * p * np.sign(gd) * inert / ie
+    if c.top == "stress":
+        tau[-1] = c.mu0 * c.p0
+    kw = dict(size_ratio=m.size_ratio, cB=cl.cB, cE=cl.cE, grain_density=m.grain_density,
+              gravity=m.gravity)
+    gd0, d0, p0 = reference_state(prm)
+    if cl.segregation_velocity == "constant":
+        f = segregation_velocity_trewhela2021(gd0, d0, p0, phif, **kw)
+    else:
+        f = segregation_velocity_trewhela2021(gd, dbar, p, phif, **kw)
+    if cl.diffusivity == "constant":
+        D = np.full(N + 1, float(diffusivity_utter_behringer2004(gd0, d0, cA=cl.cA)))
+    else:
+        D = diffusivity_utter_behringer2004(gd, dbar, cA=cl.cA)
+    J = -f * phif * (1.0 - phif) - D * dphi  # upward small-grain flux
+    J[[0, -1]] = 0.0  # closed walls
+    out = np.empty_like(y)
+    rho_bulk = m.grain_density * m.solids_fraction
+    out[0::2] = np.diff(tau) / dz / rho_bulk * (h / c.u0**2)  # duh/dth
+    out[1::2] = -np.diff(J) / dz * (h / c.u0)  # dphi/dth
+    return out
+
+
+CONSISTENCY_CASES = [
+    dict(),
+    dict(pressure="lithostatic"),
+    dict(top="stress"),
+    dict(top="stress", pressure="lithostatic"),
+    dict(segregation_velocity="constant", diffusivity="constant"),
+    dict(segregation_velocity="constant"),
+    dict(diffusivity="constant", pressure="lithostatic"),
+    dict(chi_mu=-0.3, regularisation="c1"),
+]
+
+
+@pytest.mark.parametrize("changes", CONSISTENCY_CASES,
+                         ids=[str(c) or "default" for c in CONSISTENCY_CASES])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rhs_equals_the_one_assembled_from_the_public_laws(changes, seed):
+    # In the manner of py-pde's check_rhs_consistency: the compiled right-hand side
+    # equals a plain numpy one built from the public functions, at random states
+    # (random velocities, both signs of the shear rate, some cells at rest, and
+    # shear rates across both branches of mu(I)).
+    model = ShearCell(paper_parameters(0.8, 2.5, **changes), 24)
+    rng = np.random.default_rng(seed)
+    y = random_state(model, seed)
+    y[0::2][rng.integers(0, 24, 4)] = 0.0
+    for scale in (1.0, 1e-3, 1e-6):  # 1e-6: I below I1 at most faces
+        ys = y.copy()
+        ys[0::2] *= scale
+        a, b = model.rhs(0.0, ys), numpy_rhs(model, ys)
+        for rows in (slice(0, None, 2), slice(1, None, 2)):
+            assert np.abs(a[rows] - b[rows]).max() <= 1e-12 * np.abs(b[rows]).max()

@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .model import ShearCell, _face_kernel
+from .model import ShearCell, _face_kernel, as_kernel_inputs
 from .numbers import froude, stress_number
 
 __all__ = ["ENERGIES", "RATES", "energies", "energy_change", "rates", "rate_vector", "ATTRS"]
@@ -124,7 +124,7 @@ def rate_vector(model: ShearCell, y: FloatArray) -> FloatArray:
       ``Psi_mus = Pi sum_k tau_k Delta(phi uh)_k / p0``
     """
     prm = model.parameters
-    return np.asarray(_rate_kernel(np.asarray(y, dtype=np.float64), model.kernel_inputs,
+    return np.asarray(_rate_kernel(np.asarray(y, dtype=np.float64), model.kernel_fields,
                                    froude(prm) ** 2, stress_number(prm), prm.cell.p0))
 
 
@@ -134,6 +134,7 @@ def _rate_kernel(y, k_in, Fr2, Pi, p0):
 
     The fluxes ``J`` are positive upward (:class:`segen.model.FaceQuantities`).
     """
+    k_in = as_kernel_inputs(k_in)
     faces = _face_kernel(y, k_in, False)[0]
     tau, du = faces.stress, faces.velocity_jump
     seg, dif = faces.segregation_flux, faces.diffusive_flux

@@ -24,21 +24,38 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 from numpy.typing import ArrayLike, NDArray
 
 from .grid import Grid
 from .options import INITIAL_STATES
 from .parameters import Parameters
-from .rheology import friction_constants, friction_derivative_scalar, friction_scalar
-from .segregation import evaluate_law, law_constants
+from .rheology import (
+    bidisperse_friction_law,
+    bidisperse_friction_slope,
+    friction_constants,
+    friction_derivative_scalar,
+    friction_scalar,
+    inertial_number_law,
+)
+from .segregation import (
+    evaluate_law,
+    law_constants,
+    mean_diameter_law,
+    mean_diameter_slope,
+    segregation_diffusion_ratio,
+    segregation_function_law,
+)
 
 __all__ = [
-    "ShearCell", "FaceQuantities", "FaceDerivatives", "KernelInputs", "INITIAL_STATES",
+    "ShearCell", "pressure_profile", "FaceQuantities", "FaceDerivatives", "KernelInputs",
+    "as_kernel_inputs",
+    "INITIAL_STATES",
     "STRESS_I_REG",
 ]
 
@@ -115,6 +132,24 @@ class KernelInputs(NamedTuple):
     diffusivity_constants: FloatArray
 
 
+def as_kernel_inputs(k_in: KernelInputs | tuple[Any, ...]) -> KernelInputs:
+    """``k_in`` as a :class:`KernelInputs`: the record itself, or one built from its fields.
+
+    The kernels take either. A plain tuple of the fields in order
+    (:attr:`ShearCell.kernel_fields`) crosses from Python into compiled code in about
+    a third of the time a named tuple takes, which matters at ~1e5 calls a run; inside
+    compiled code the record is rebuilt by name at no cost.
+    """
+    return k_in if isinstance(k_in, KernelInputs) else KernelInputs(*k_in)
+
+
+@overload(as_kernel_inputs)
+def _as_kernel_inputs_compiled(k_in):
+    if isinstance(k_in, types.NamedTuple):
+        return lambda k_in: k_in
+    return lambda k_in: KernelInputs(*k_in)
+
+
 class FaceQuantities(NamedTuple):
     """Stresses and fluxes at the N + 1 faces (SI units).
 
@@ -174,6 +209,19 @@ class FaceDerivatives(NamedTuple):
     flux_phi: FloatArray
 
 
+def pressure_profile(parameters: Parameters, zh: ArrayLike) -> FloatArray:
+    """Pressure ``p(zh)`` [Pa] at heights ``zh = z / h`` [1] (``docs/model.md``, section 1).
+
+    ``"constant"``: ``p = p0``; ``"lithostatic"``: ``p = p0 + rho Phi g h (1 - zh)``,
+    the plate's load plus the weight of the grains above.
+    """
+    m, c = parameters.material, parameters.cell
+    zh = np.asarray(zh, dtype=np.float64)
+    if c.pressure == "constant":
+        return np.full_like(zh, c.p0)
+    return c.p0 + m.grain_density * m.solids_fraction * m.gravity * parameters.depth * (1.0 - zh)
+
+
 class ShearCell:
     """Finite-volume model of the sheared bidisperse layer.
 
@@ -211,10 +259,7 @@ class ShearCell:
         self.velocity_top = c.top == "velocity"
         rho_bulk = m.grain_density * m.solids_fraction
         z = self.grid.faces
-        if c.pressure == "constant":
-            self.pressure = np.full(z.size, c.p0)
-        else:
-            self.pressure = c.p0 + rho_bulk * m.gravity * (self.depth - z)
+        self.pressure = pressure_profile(parameters, z / self.depth)
         self.pressure_cells = np.interp(self.grid.centres, z, self.pressure)
         # th-rate prefactors: duh/dth = a_u div(tau), dphi/dth = a_phi div(F).
         self.a_u = self.depth / (c.u0**2 * rho_bulk)
@@ -226,7 +271,7 @@ class ShearCell:
         vcode, vconst = law_constants("velocity", cl.segregation_velocity, parameters)
         dcode, dconst = law_constants("diffusivity", cl.diffusivity, parameters)
         #: The named inputs of the compiled kernels.
-        self.kernel_inputs = KernelInputs(
+        self.kernel_inputs: KernelInputs = KernelInputs(
             velocity_top=self.velocity_top, stress_top=self._stress_top, u0=self.u0,
             dz=self.grid.dz, i_reg=self.stress_regularisation, a_u=self.a_u,
             a_phi=self.a_phi, d_large=m.d_large, size_ratio=m.size_ratio, chi_mu=m.chi_mu,
@@ -235,6 +280,8 @@ class ShearCell:
             velocity_code=int(vcode), velocity_constants=vconst,
             diffusivity_code=int(dcode), diffusivity_constants=dconst,
         )
+        #: Its fields as a plain tuple: the cheaper form for calls from Python.
+        self.kernel_fields: tuple[Any, ...] = tuple(self.kernel_inputs)
 
     # --- state --------------------------------------------------------------------
     def split(self, y: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -297,7 +344,7 @@ class ShearCell:
     # --- face quantities ----------------------------------------------------------
     def face_quantities(self, y: ArrayLike) -> FaceQuantities:
         """Stresses and fluxes at all faces for the state ``y`` (SI units)."""
-        return _face_kernel(np.asarray(y, dtype=np.float64), self.kernel_inputs, False)[0]
+        return _face_kernel(np.asarray(y, dtype=np.float64), self.kernel_fields, False)[0]
 
     # --- evolution ------------------------------------------------------------------
     def rhs(self, t: float, y: FloatArray) -> FloatArray:
@@ -307,7 +354,7 @@ class ShearCell:
         ``dphi/dth = a_phi (F_{j+1/2} - F_{j-1/2}) / dz`` with the face quantities of
         :meth:`face_quantities` (computed in :func:`_rhs_kernel`).
         """
-        return _rhs_kernel(np.asarray(y, dtype=np.float64), self.kernel_inputs)
+        return _rhs_kernel(np.asarray(y, dtype=np.float64), self.kernel_fields)
 
     def jacobian_banded(self, t: float, y: FloatArray) -> FloatArray:
         """Jacobian in LAPACK banded storage ``ab[u + i - j, j] = J[i, j]``, shape (7, 2N).
@@ -316,7 +363,7 @@ class ShearCell:
         respect to the unknowns of the two cells beside each face
         (:func:`_jacobian_kernel`).
         """
-        return _jacobian_kernel(np.asarray(y, dtype=np.float64), self.kernel_inputs)
+        return _jacobian_kernel(np.asarray(y, dtype=np.float64), self.kernel_fields)
 
     def _band_pattern(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         n = self.n_unknowns
@@ -351,17 +398,18 @@ class ShearCell:
         centred; its discrete solution is monotone (and ``0 <= phi <= 1``) when this
         is at most 2.
         """
-        m, c, cl = self.parameters.material, self.parameters.cell, self.parameters.closures
-        a = m.size_ratio - 1.0
-        s_max = a + cl.cE * a * a
-        return cl.cB * m.grain_density * m.gravity * s_max * self.grid.dz / (cl.cA * c.p0)
+        prm = self.parameters
+        m, c, cl = prm.material, prm.cell, prm.closures
+        s_max = segregation_function_law(0.0, m.size_ratio, cl.cE)
+        return float(s_max * self.grid.dz * segregation_diffusion_ratio(c.p0, prm))
 
 
 @njit(cache=True)
 def _face_kernel(y, k_in, derivatives):
     """Face stresses, fluxes and (optionally) their derivatives, one loop over faces.
 
-    ``y`` is the interleaved state, ``k_in`` the :class:`KernelInputs` of the model.
+    ``y`` is the interleaved state, ``k_in`` the :class:`KernelInputs` of the model (or
+    its fields as a plain tuple, :func:`as_kernel_inputs`).
     Returns ``(faces, slopes)``: a :class:`FaceQuantities` and a
     :class:`FaceDerivatives` (empty arrays unless ``derivatives``).
     The constitutive laws are the compiled scalar functions of :mod:`segen.rheology`
@@ -371,6 +419,7 @@ def _face_kernel(y, k_in, derivatives):
     :data:`STRESS_I_REG`); at a stress top ``tau_N = mu0 p0`` and the shear rate there
     is undefined (NaN). Fluxes are positive upward: ``J = -f phi (1 - phi) - D dphi/dz``.
     """
+    k_in = as_kernel_inputs(k_in)
     N = y.size // 2
     velocity_top = k_in.velocity_top
     dz, u0, i_reg = k_in.dz, k_in.u0, k_in.i_reg
@@ -379,8 +428,7 @@ def _face_kernel(y, k_in, derivatives):
     fc = k_in.friction
     vcode, vconst = k_in.velocity_code, k_in.velocity_constants
     dcode, dconst = k_in.diffusivity_code, k_in.diffusivity_constants
-    R_mu = 1.0 / (1.0 - chi)
-    dd = -d_l * (1.0 - 1.0 / R)
+    dd = mean_diameter_slope(d_l, R)
     M = N + 1
     gd, phif, dphi, inert = np.empty(M), np.empty(M), np.zeros(M), np.empty(M)
     tau, du, f, D = np.empty(M), np.empty(M), np.empty(M), np.empty(M)
@@ -410,15 +458,14 @@ def _face_kernel(y, k_in, derivatives):
             D[k] = math.nan
             continue
         gd[k] = g
-        dbar = d_l * (1.0 - (1.0 - 1.0 / R) * pf)
-        I = abs(g) * dbar / sqrt_p_rho[k]
+        dbar = mean_diameter_law(pf, d_l, R)
+        I = inertial_number_law(g, dbar, sqrt_p_rho[k])
         inert[k] = I
         ie = math.sqrt(I * I + i_reg * i_reg)
         sgn = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
         mu = friction_scalar(ie, *fc)
         odd = sgn * I / ie if ie > 0.0 else sgn
-        pref = (1.0 - chi * pf) * R_mu
-        tau[k] = pref * mu * p[k] * odd
+        tau[k] = bidisperse_friction_law(mu, pf, chi) * p[k] * odd
         fv, df_dg, df_dp = evaluate_law(0, vcode, g, pf, p[k], vconst)
         Dv, dD_dg, dD_dp = evaluate_law(1, dcode, g, pf, p[k], dconst)
         f[k] = fv
@@ -437,10 +484,11 @@ def _face_kernel(y, k_in, derivatives):
                 dg_dI = dmu
             if not math.isfinite(dg_dI):
                 dg_dI = 0.0
-            dtau_dgd[k] = pref * p[k] * dg_dI * dbar / sqrt_p_rho[k]
-            dI_dphi = abs(g) * dd / sqrt_p_rho[k]
-            dtau_dphi[k] = p[k] * R_mu * (
-                -chi * mu * odd + (1.0 - chi * pf) * sgn * dg_dI * dI_dphi
+            pref = bidisperse_friction_law(1.0, pf, chi)  # mubar / mu
+            dtau_dgd[k] = pref * p[k] * dg_dI * inertial_number_law(1.0, dbar, sqrt_p_rho[k])
+            dI_dphi = inertial_number_law(g, dd, sqrt_p_rho[k])
+            dtau_dphi[k] = p[k] * (
+                bidisperse_friction_slope(mu, chi) * odd + pref * sgn * dg_dI * dI_dphi
             )
             if not wall:
                 dJ_dgd[k] = -(df_dg * mix + dD_dg * dp)
@@ -452,14 +500,15 @@ def _face_kernel(y, k_in, derivatives):
 @njit(cache=True)
 def _rhs_kernel(y, k_in):
     """The right-hand side: the divergence of the face stress and flux."""
+    k_in = as_kernel_inputs(k_in)
     faces = _face_kernel(y, k_in, False)[0]
-    tau, J = faces.stress, faces.segregation_flux + faces.diffusive_flux
+    tau, Js, Jd = faces.stress, faces.segregation_flux, faces.diffusive_flux
     a_u, a_phi, dz = k_in.a_u, k_in.a_phi, k_in.dz
     N = y.size // 2
     dy = np.empty(2 * N)
     for j in range(N):
         dy[2 * j] = a_u * (tau[j + 1] - tau[j]) / dz
-        dy[2 * j + 1] = -a_phi * (J[j + 1] - J[j]) / dz
+        dy[2 * j + 1] = -a_phi * ((Js[j + 1] + Jd[j + 1]) - (Js[j] + Jd[j])) / dz
     return dy
 
 
@@ -474,6 +523,7 @@ def _jacobian_kernel(y, k_in):
     ``-a_phi [dJ_{j+1} - dJ_j] / dz`` for phi. Wall faces have one neighbour; the
     wall fluxes are zero.
     """
+    k_in = as_kernel_inputs(k_in)
     faces, slopes = _face_kernel(y, k_in, True)
     D = faces.diffusivity
     dtau_dgd, dtau_dphi = slopes.stress_shear_rate, slopes.stress_phi

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike
 
 from .parameters import Parameters
 from .rheology import bidisperse_friction, friction, friction_derivative
-from .segregation import reference_state, segregation_function
+from .segregation import reference_state, segregation_diffusion_ratio, segregation_function
 
 __all__ = [
     "froude",
@@ -60,7 +60,7 @@ def peclet(parameters: Parameters) -> float:
     """
     m, c, cl = parameters.material, parameters.cell, parameters.closures
     S = float(segregation_function(c.phi_mean, m.size_ratio, cl.cE))
-    return cl.cB * m.grain_density * m.gravity * parameters.depth * S / (cl.cA * c.p0)
+    return parameters.depth * S * float(segregation_diffusion_ratio(c.p0, parameters))
 
 
 def reference_inertial_number(parameters: Parameters) -> float:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, vectorize
@@ -29,6 +29,12 @@ from .parameters import Rheology
 
 __all__ = [
     "inertial_number",
+    "inertial_number_law",
+    "friction_high_law",
+    "friction_low_law",
+    "bidisperse_friction_law",
+    "friction_scalar",
+    "friction_derivative_scalar",
     "friction_jop2006",
     "friction_jop2006_derivative",
     "friction_high",
@@ -51,6 +57,72 @@ I1_PAPER = 0.004
 I1_PRINTED, A_PRINTED = 0.005, 1.5647e4
 
 
+# Each law below is one compiled scalar function (``@njit``) that the model's face
+# kernel calls; the public vectorised function applies the same function's Python
+# source (``.py_func``: plain arithmetic, which numpy broadcasts) or a ufunc built
+# from it. One formula per law.
+
+@njit(cache=True)
+def inertial_number_law(shear_rate: float, diameter: float, sqrt_p_rho: float) -> float:
+    """``I = |gammadot| d / sqrt(p / rho)`` [1] from ``sqrt(p / rho)`` [m s-1]."""
+    return abs(shear_rate) * diameter / sqrt_p_rho
+
+
+@njit(cache=True)
+def friction_high_law(I: float, mu1: float, mu2: float, I0: float, mu_inf: float) -> float:
+    """``(mu1 I0 + mu2 I + mu_inf I^2) / (I + I0)`` [1]; Jop et al. (2006) for mu_inf = 0."""
+    return (mu1 * I0 + mu2 * I + mu_inf * I * I) / (I + I0)
+
+
+@njit(cache=True)
+def friction_high_slope(I: float, mu1: float, mu2: float, I0: float, mu_inf: float) -> float:
+    """``d/dI`` of :func:`friction_high_law` [1].
+
+    ``[(mu2 - mu1) I0 + mu_inf I (I + 2 I0)] / (I + I0)^2``.
+    """
+    return ((mu2 - mu1) * I0 + mu_inf * I * (I + 2.0 * I0)) / ((I + I0) * (I + I0))
+
+
+@njit(cache=True)
+def friction_low_law(I: float, A: float, alpha: float) -> float:
+    """Regularised branch ``sqrt(alpha / ln(A / I))`` [1] (Barker & Gray 2017), ``I > 0``.
+
+    ``ln A - ln I``, not ``ln(A / I)``: A / I overflows for subnormal I.
+    """
+    return math.sqrt(alpha / (math.log(A) - math.log(I)))
+
+
+@njit(cache=True)
+def low_branch_slope(mu: float, I: float, alpha: float) -> float:
+    """``d mu / dI = mu^3 / (2 alpha I)`` of the regularised branch at ``mu = mu(I)`` [1]."""
+    return mu * mu * mu / (2.0 * alpha * I)
+
+
+@njit(cache=True)
+def bidisperse_friction_law(mu: float, phi: float, chi_mu: float) -> float:
+    """``mubar = (1 - chi_mu phi) R_mu mu``, ``R_mu = 1 / (1 - chi_mu)`` [1]."""
+    return (1.0 - chi_mu * phi) / (1.0 - chi_mu) * mu
+
+
+@njit(cache=True)
+def bidisperse_friction_slope(mu: float, chi_mu: float) -> float:
+    """``d mubar / d phi = -chi_mu R_mu mu`` [1] of :func:`bidisperse_friction_law`."""
+    return -chi_mu / (1.0 - chi_mu) * mu
+
+
+def _f64(x: ArrayLike) -> FloatArray:
+    return np.asarray(x, dtype=np.float64)
+
+
+def on_arrays(law: Any, *args: Any) -> FloatArray:
+    """Apply a compiled scalar law's Python source (``law.py_func``) to numpy arrays.
+
+    The laws are plain arithmetic, so numpy broadcasts them; the result is the same
+    formula the compiled model evaluates per face.
+    """
+    return _f64(law.py_func(*args))
+
+
 def inertial_number(
     shear_rate: ArrayLike, diameter: ArrayLike, pressure: ArrayLike, grain_density: float
 ) -> FloatArray:
@@ -71,7 +143,8 @@ def inertial_number(
     ----------
     GDR MiDi (2004), Eur. Phys. J. E 14, 341.
     """
-    return np.abs(shear_rate) * np.asarray(diameter) / np.sqrt(np.asarray(pressure) / grain_density)
+    return on_arrays(inertial_number_law, _f64(shear_rate), _f64(diameter),
+                     np.sqrt(_f64(pressure) / grain_density))
 
 
 def friction_jop2006(inertial: ArrayLike, mu1: float, mu2: float, I0: float) -> FloatArray:
@@ -86,16 +159,14 @@ def friction_jop2006(inertial: ArrayLike, mu1: float, mu2: float, I0: float) -> 
     I0 : float
         Inertial-number scale [1].
     """
-    I = np.asarray(inertial, dtype=float)
-    return (mu1 * I0 + mu2 * I) / (I + I0)
+    return on_arrays(friction_high_law, _f64(inertial), mu1, mu2, I0, 0.0)
 
 
 def friction_jop2006_derivative(
     inertial: ArrayLike, mu1: float, mu2: float, I0: float
 ) -> FloatArray:
     """``d mu / dI = (mu2 - mu1) I0 / (I + I0)^2`` of :func:`friction_jop2006` [1]."""
-    I = np.asarray(inertial, dtype=float)
-    return (mu2 - mu1) * I0 / (I + I0) ** 2
+    return on_arrays(friction_high_slope, _f64(inertial), mu1, mu2, I0, 0.0)
 
 
 def friction_high(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
@@ -113,8 +184,7 @@ def friction_high(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     Grows like ``mu_inf I`` at large I (eq. ``muIreg``, second line).
     """
     r = rheology
-    I = np.asarray(inertial, dtype=float)
-    return (r.mu1 * r.I0 + r.mu2 * I + r.mu_inf * I * I) / (I + r.I0)
+    return on_arrays(friction_high_law, _f64(inertial), r.mu1, r.mu2, r.I0, r.mu_inf)
 
 
 def friction_high_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
@@ -123,8 +193,7 @@ def friction_high_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatAr
     ``[(mu2 - mu1) I0 + mu_inf I (I + 2 I0)] / (I + I0)^2``.
     """
     r = rheology
-    I = np.asarray(inertial, dtype=float)
-    return ((r.mu2 - r.mu1) * r.I0 + r.mu_inf * I * (I + 2.0 * r.I0)) / (I + r.I0) ** 2
+    return on_arrays(friction_high_slope, _f64(inertial), r.mu1, r.mu2, r.I0, r.mu_inf)
 
 
 def ill_posedness_jop2006(inertial: ArrayLike, mu1: float, mu2: float, I0: float) -> FloatArray:
@@ -213,7 +282,7 @@ def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
         # Slope of the low branch at matching value: mu^3 / (2 alpha I).
         def slope_gap(x: float) -> float:
             mu = float(friction_high(x, r))
-            return float(friction_high_derivative(x, r)) - mu**3 / (2.0 * r.alpha * x)
+            return float(friction_high_derivative(x, r)) - low_branch_slope(mu, x, r.alpha)
 
         I1 = float(brentq(slope_gap, 1e-9, 10.0, xtol=1e-16, rtol=4 * np.finfo(float).eps))
     else:  # pragma: no cover - Rheology validates the choice
@@ -224,15 +293,12 @@ def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
 @njit(cache=True)
 def friction_scalar(I: float, I1: float, A: float, alpha: float, mu1: float, mu2: float,
                     I0: float, mu_inf: float) -> float:
-    """mu(I) of eq. ``muIreg`` for one I (compiled; used by :func:`friction` and the model).
-
-    ``ln A - ln I``, not ``ln(A / I)``: A / I overflows for subnormal I.
-    """
+    """mu(I) of eq. ``muIreg`` for one I (compiled; used by :func:`friction` and the model)."""
     if I <= I1:
         if I <= 0.0:
             return 0.0
-        return math.sqrt(alpha / (math.log(A) - math.log(I)))
-    return (mu1 * I0 + mu2 * I + mu_inf * I * I) / (I + I0)
+        return friction_low_law(I, A, alpha)
+    return friction_high_law(I, mu1, mu2, I0, mu_inf)
 
 
 @njit(cache=True)
@@ -242,9 +308,8 @@ def friction_derivative_scalar(I: float, I1: float, A: float, alpha: float, mu1:
     if I <= I1:
         if I <= 0.0:
             return math.inf
-        m = math.sqrt(alpha / (math.log(A) - math.log(I)))
-        return m * m * m / (2.0 * alpha * I)
-    return ((mu2 - mu1) * I0 + mu_inf * I * (I + 2.0 * I0)) / ((I + I0) * (I + I0))
+        return low_branch_slope(friction_low_law(I, A, alpha), I, alpha)
+    return friction_high_slope(I, mu1, mu2, I0, mu_inf)
 
 
 _SIG = ["float64(float64, float64, float64, float64, float64, float64, float64, float64)"]
@@ -304,7 +369,7 @@ def inverse_friction(mu: ArrayLike, rheology: Rheology) -> FloatArray:
     r = rheology
     m = np.asarray(mu, dtype=float)
     I1, A = regularisation_constants(r)
-    mu_low_top = float(np.sqrt(r.alpha / np.log(A / I1)))
+    mu_low_top = friction_low_law(I1, A, r.alpha)
     with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
         low = A * np.exp(-r.alpha / m**2)
         b = r.mu2 - m
@@ -337,4 +402,4 @@ def bidisperse_friction(mu: ArrayLike, phi: ArrayLike, chi_mu: float) -> FloatAr
     ``mubar = phi mu_s + (1 - phi) mu_l`` with ``mu_l = R_mu mu_s``: it is ``mu`` at
     ``phi = 1`` and ``R_mu mu`` at ``phi = 0`` (Trewhela et al. 2024; paper sec. 4.1).
     """
-    return (1.0 - chi_mu * np.asarray(phi)) / (1.0 - chi_mu) * np.asarray(mu)
+    return on_arrays(bidisperse_friction_law, _f64(mu), _f64(phi), chi_mu)

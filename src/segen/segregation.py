@@ -17,17 +17,24 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numba import njit
+from numba import njit, vectorize
 from numpy.typing import ArrayLike, NDArray
 
 from .parameters import Parameters
+from .rheology import on_arrays
 
 __all__ = [
     "mean_diameter",
+    "mean_diameter_law",
     "segregation_function",
+    "segregation_function_law",
+    "segregation_velocity_law",
+    "segregation_velocity_scale",
+    "diffusivity_law",
     "segregation_velocity_trewhela2021",
     "diffusivity_utter_behringer2004",
     "reference_state",
+    "segregation_diffusion_ratio",
     "SEGREGATION_VELOCITIES",
     "DIFFUSIVITIES",
 ]
@@ -37,6 +44,72 @@ FloatArray = NDArray[np.float64]
 ClosureLaw = Callable[
     [FloatArray, FloatArray, FloatArray, Parameters], tuple[FloatArray, FloatArray, FloatArray]
 ]
+
+
+# --- the laws, each written once -----------------------------------------------------
+#
+# Each law is one compiled function of scalars (``@njit``); the model's face kernel
+# calls it per face, and the public vectorised function below applies the same
+# function's Python source (``.py_func``, plain arithmetic that numpy broadcasts) to
+# arrays. So there is one formula per law, and the consistency test
+# (tests/test_model.py) checks that the model's right-hand side is the one assembled
+# from the public functions.
+
+@njit(cache=True)
+def mean_diameter_law(phi: float, d_large: float, size_ratio: float) -> float:
+    """``dbar = d_l (1 - (1 - 1/R) phi)`` [m]: scalars (compiled) or arrays (``.py_func``)."""
+    return d_large * (1.0 - (1.0 - 1.0 / size_ratio) * phi)
+
+
+@njit(cache=True)
+def mean_diameter_slope(d_large: float, size_ratio: float) -> float:
+    """``d dbar / d phi = -d_l (1 - 1/R)`` [m] of :func:`mean_diameter_law`."""
+    return -d_large * (1.0 - 1.0 / size_ratio)
+
+
+@njit(cache=True)
+def segregation_function_law(phi: float, size_ratio: float, cE: float) -> float:
+    """``S(phi) = (R - 1) + cE (1 - phi) (R - 1)^2`` [1] (scalars or arrays via ``.py_func``)."""
+    a = size_ratio - 1.0
+    return a + cE * (1.0 - phi) * a * a
+
+
+@njit(cache=True)
+def segregation_function_slope(size_ratio: float, cE: float) -> float:
+    """``dS / d phi = -cE (R - 1)^2`` [1] of :func:`segregation_function_law`."""
+    a = size_ratio - 1.0
+    return -cE * a * a
+
+
+@njit(cache=True)
+def segregation_velocity_scale(shear_rate: float, dbar: float, pressure: float, cB: float,
+                               grain_density: float, gravity: float) -> float:
+    """``q = cB rho g |gammadot| dbar^2 / p`` [m s-1]: the segregation velocity is q S(phi)."""
+    return cB * grain_density * gravity * abs(shear_rate) * dbar * dbar / pressure
+
+
+@njit(cache=True)
+def segregation_velocity_law(shear_rate: float, dbar: float, pressure: float, phi: float,
+                             size_ratio: float, cB: float, cE: float, grain_density: float,
+                             gravity: float) -> float:
+    """``f = (cB rho g |gammadot| dbar^2 / p) S(phi)`` [m s-1] (eq. ``fsl``)."""
+    return (segregation_velocity_scale(shear_rate, dbar, pressure, cB, grain_density, gravity)
+            * segregation_function_law(phi, size_ratio, cE))
+
+
+@njit(cache=True)
+def diffusivity_law(shear_rate: float, dbar: float, cA: float) -> float:
+    """``D = cA |gammadot| dbar^2`` [m2 s-1] (Utter & Behringer 2004)."""
+    return cA * abs(shear_rate) * dbar * dbar
+
+
+# It calls two other laws, so arrays go through a ufunc compiled from it (not .py_func).
+_segregation_velocity_ufunc = vectorize(["float64(" + ", ".join(["float64"] * 9) + ")"],
+                                        cache=True)(segregation_velocity_law.py_func)
+
+
+def _f64(x: ArrayLike) -> FloatArray:
+    return np.asarray(x, dtype=np.float64)
 
 
 def mean_diameter(phi: ArrayLike, d_large: float, size_ratio: float) -> FloatArray:
@@ -54,8 +127,9 @@ def mean_diameter(phi: ArrayLike, d_large: float, size_ratio: float) -> FloatArr
     Notes
     -----
     Equivalently ``dbar = (1 - chi_d phi) R d_s`` with ``chi_d = (R - 1)/R`` (paper sec. 2).
+    The formula is :func:`mean_diameter_law`, which the model calls.
     """
-    return d_large * (1.0 - (1.0 - 1.0 / size_ratio) * np.asarray(phi, dtype=float))
+    return on_arrays(mean_diameter_law, _f64(phi), d_large, size_ratio)
 
 
 def segregation_function(phi: ArrayLike, size_ratio: float, cE: float) -> FloatArray:
@@ -69,9 +143,12 @@ def segregation_function(phi: ArrayLike, size_ratio: float, cE: float) -> FloatA
         R = d_l / d_s [1].
     cE : float
         Asymmetry constant E of Trewhela et al. (2021) [1].
+
+    Notes
+    -----
+    The formula is :func:`segregation_function_law`, which the model calls.
     """
-    a = size_ratio - 1.0
-    return a + cE * (1.0 - np.asarray(phi, dtype=float)) * a * a
+    return on_arrays(segregation_function_law, _f64(phi), size_ratio, cE)
 
 
 def segregation_velocity_trewhela2021(
@@ -109,17 +186,16 @@ def segregation_velocity_trewhela2021(
 
     Notes
     -----
-    Paper eq. ``fsl``; vanishes at R = 1.
+    Paper eq. ``fsl``; vanishes at R = 1. The formula is
+    :func:`segregation_velocity_law`, which the model calls.
 
     References
     ----------
     Trewhela, Ancey & Gray (2021), J. Fluid Mech. 916, A55.
     """
-    d = np.asarray(dbar, dtype=float)
-    return (
-        cB * grain_density * gravity * np.abs(shear_rate) * d * d / np.asarray(pressure)
-        * segregation_function(phi, size_ratio, cE)
-    )
+    return _f64(_segregation_velocity_ufunc(_f64(shear_rate), _f64(dbar), _f64(pressure),
+                                            _f64(phi), size_ratio, cB, cE, grain_density,
+                                            gravity))
 
 
 def diffusivity_utter_behringer2004(
@@ -136,12 +212,37 @@ def diffusivity_utter_behringer2004(
     cA : float
         Constant A [1] (0.108 in the paper).
 
+    Notes
+    -----
+    The formula is :func:`diffusivity_law`, which the model calls.
+
     References
     ----------
     Utter & Behringer (2004), Phys. Rev. E 69, 031308.
     """
-    d = np.asarray(dbar, dtype=float)
-    return cA * np.abs(shear_rate) * d * d
+    return on_arrays(diffusivity_law, _f64(shear_rate), _f64(dbar), cA)
+
+
+def segregation_diffusion_ratio(pressure: ArrayLike, parameters: Parameters) -> FloatArray:
+    """``f / (S(phi) D) = cB rho g / (cA p)`` [m-1] of the shear-dependent closures.
+
+    The shear rate and dbar cancel in ``f / D``; the ratio is evaluated from
+    :func:`segregation_velocity_scale` and :func:`diffusivity_law` at unit shear rate
+    and diameter, so it follows the laws. ``h`` times it at p0 is ``Pe / S(phibar)``
+    (:func:`segen.numbers.peclet`); the steady concentration decays at this rate
+    (:mod:`segen.steady`).
+
+    Parameters
+    ----------
+    pressure : array_like
+        p [Pa].
+    parameters : Parameters
+        The run (its material and closure constants).
+    """
+    m, cl = parameters.material, parameters.closures
+    q = on_arrays(segregation_velocity_scale, 1.0, 1.0, _f64(pressure), cl.cB,
+                  m.grain_density, m.gravity)
+    return q / diffusivity_law(1.0, 1.0, cl.cA)
 
 
 def reference_state(parameters: Parameters) -> tuple[float, float, float]:
@@ -152,16 +253,21 @@ def reference_state(parameters: Parameters) -> tuple[float, float, float]:
     """
     m, c = parameters.material, parameters.cell
     gd0 = c.u0 / parameters.depth
-    d0 = float(mean_diameter(c.phi_mean, m.d_large, m.size_ratio))
+    d0 = mean_diameter_law(c.phi_mean, m.d_large, m.size_ratio)
     return gd0, d0, c.p0
 
 
 # --- registry entries: value and partial derivatives --------------------------------
 #
-# Each law is one scalar, compiled function ``law(gd, phi, p, c) -> (value, d/dgd,
-# d/dphi)`` with its constants in the array ``c``. The model's face kernel calls it
-# per face (by code); the registry functions below apply it to arrays. One formula,
-# one place.
+# Each entry is a compiled function ``law(gd, phi, p, c) -> (value, d/dgd, d/dphi)``
+# with its constants in the array ``c``, built from the laws above. The model's face
+# kernel calls it per face through :func:`evaluate_law` (by the code of its registry
+# entry); the registry's callables apply it to arrays.
+
+#: Codes of the laws in :func:`evaluate_law`, per kind.
+_TREWHELA2021, _VELOCITY_CONSTANT = 0, 1
+_UTTER_BEHRINGER2004, _DIFFUSIVITY_CONSTANT = 0, 1
+
 
 @njit(cache=True)
 def law_trewhela2021(
@@ -169,24 +275,25 @@ def law_trewhela2021(
 ) -> tuple[float, float, float]:
     """Segregation velocity of eq. ``fsl`` and its partials; ``c = [d_l, R, cB, cE, rho, g]``."""
     d_l, R, cB, cE, rho, g = c[0], c[1], c[2], c[3], c[4], c[5]
-    a = R - 1.0
-    d = d_l * (1.0 - (1.0 - 1.0 / R) * phi)
-    dd = -d_l * (1.0 - 1.0 / R)  # d dbar / d phi
-    k = cB * rho * g / p
-    S = a + cE * (1.0 - phi) * a * a
-    agd = abs(gd)
+    d = mean_diameter_law(phi, d_l, R)
+    S = segregation_function_law(phi, R, cE)
+    f = segregation_velocity_law(gd, d, p, phi, R, cB, cE, rho, g)
+    # f = q(|gd|, dbar) S(phi) with q = k |gd| dbar^2: d/dgd = sign(gd) k dbar^2 S,
+    # d/dphi = q S' + k |gd| 2 dbar dbar' S.
     sgd = 1.0 if gd > 0.0 else (-1.0 if gd < 0.0 else 0.0)
-    return (k * agd * d * d * S, k * sgd * d * d * S,
-            k * agd * (2.0 * d * dd * S - d * d * cE * a * a))
+    q = segregation_velocity_scale(gd, d, p, cB, rho, g)
+    dq_dd = 2.0 * segregation_velocity_scale(gd, 1.0, p, cB, rho, g) * d
+    return (f, sgd * segregation_velocity_scale(1.0, d, p, cB, rho, g) * S,
+            q * segregation_function_slope(R, cE) + dq_dd * mean_diameter_slope(d_l, R) * S)
 
 
 @njit(cache=True)
 def law_velocity_constant(
     gd: float, phi: float, p: float, c: FloatArray
 ) -> tuple[float, float, float]:
-    """Constant-coefficient segregation velocity ``k S(phi)``; ``c = [k, R - 1, cE]``."""
-    k, a, cE = c[0], c[1], c[2]
-    return k * (a + cE * (1.0 - phi) * a * a), 0.0, -k * cE * a * a
+    """Constant-coefficient segregation velocity ``k S(phi)``; ``c = [k, R, cE]``."""
+    k, R, cE = c[0], c[1], c[2]
+    return k * segregation_function_law(phi, R, cE), 0.0, k * segregation_function_slope(R, cE)
 
 
 @njit(cache=True)
@@ -195,10 +302,10 @@ def law_utter_behringer2004(
 ) -> tuple[float, float, float]:
     """Diffusivity ``cA |gd| dbar^2`` and its partials; ``c = [d_l, R, cA]``."""
     d_l, R, cA = c[0], c[1], c[2]
-    d = d_l * (1.0 - (1.0 - 1.0 / R) * phi)
-    dd = -d_l * (1.0 - 1.0 / R)
+    d = mean_diameter_law(phi, d_l, R)
+    dd = mean_diameter_slope(d_l, R)
     sgd = 1.0 if gd > 0.0 else (-1.0 if gd < 0.0 else 0.0)
-    return cA * abs(gd) * d * d, cA * sgd * d * d, cA * abs(gd) * 2.0 * d * dd
+    return diffusivity_law(gd, d, cA), cA * sgd * d * d, cA * abs(gd) * 2.0 * d * dd
 
 
 @njit(cache=True)
@@ -214,10 +321,10 @@ def evaluate_law(kind: int, code: int, gd: float, phi: float, p: float,
                  c: FloatArray) -> tuple[float, float, float]:
     """Dispatch to a law by (kind, code): kind 0 = velocity, 1 = diffusivity."""
     if kind == 0:
-        if code == 0:
+        if code == _TREWHELA2021:
             return law_trewhela2021(gd, phi, p, c)
         return law_velocity_constant(gd, phi, p, c)
-    if code == 0:
+    if code == _UTTER_BEHRINGER2004:
         return law_utter_behringer2004(gd, phi, p, c)
     return law_diffusivity_constant(gd, phi, p, c)
 
@@ -232,6 +339,39 @@ def _apply(kind: int, code: int, gd: FloatArray, phi: FloatArray, p: FloatArray,
     return v, dg, dp
 
 
+def _trewhela2021_constants(prm: Parameters) -> FloatArray:
+    m, cl = prm.material, prm.closures
+    return np.array([m.d_large, m.size_ratio, cl.cB, cl.cE, m.grain_density, m.gravity])
+
+
+def _velocity_constant_constants(prm: Parameters) -> FloatArray:
+    # f = k S(phi) with k = cB rho g gd0 dbar0^2 / p0 at the reference state
+    m, cl = prm.material, prm.closures
+    gd0, d0, p0 = reference_state(prm)
+    k = segregation_velocity_scale(gd0, d0, p0, cl.cB, m.grain_density, m.gravity)
+    return np.array([k, m.size_ratio, cl.cE])
+
+
+def _utter_behringer2004_constants(prm: Parameters) -> FloatArray:
+    m = prm.material
+    return np.array([m.d_large, m.size_ratio, prm.closures.cA])
+
+
+def _diffusivity_constant_constants(prm: Parameters) -> FloatArray:
+    gd0, d0, _ = reference_state(prm)
+    return np.array([float(diffusivity_law(gd0, d0, prm.closures.cA))])
+
+
+#: (kind, name) -> (code in :func:`evaluate_law`, constants of the law for a run)
+_LAWS: dict[tuple[str, str], tuple[int, Callable[[Parameters], FloatArray]]] = {
+    ("velocity", "trewhela2021"): (_TREWHELA2021, _trewhela2021_constants),
+    ("velocity", "constant"): (_VELOCITY_CONSTANT, _velocity_constant_constants),
+    ("diffusivity", "utter_behringer2004"): (_UTTER_BEHRINGER2004,
+                                             _utter_behringer2004_constants),
+    ("diffusivity", "constant"): (_DIFFUSIVITY_CONSTANT, _diffusivity_constant_constants),
+}
+
+
 def law_constants(kind: str, name: str, parameters: Parameters) -> tuple[int, FloatArray]:
     """The code and constant array of a law, for :func:`evaluate_law`.
 
@@ -243,21 +383,11 @@ def law_constants(kind: str, name: str, parameters: Parameters) -> tuple[int, Fl
     parameters : Parameters
         The run.
     """
-    m, cl = parameters.material, parameters.closures
-    if kind == "velocity":
-        if name == "trewhela2021":
-            return 0, np.array([m.d_large, m.size_ratio, cl.cB, cl.cE, m.grain_density, m.gravity])
-        if name == "constant":
-            gd0, d0, p0 = reference_state(parameters)
-            k = cl.cB * m.grain_density * m.gravity * gd0 * d0 * d0 / p0
-            return 1, np.array([k, m.size_ratio - 1.0, cl.cE])
-    elif kind == "diffusivity":
-        if name == "utter_behringer2004":
-            return 0, np.array([m.d_large, m.size_ratio, cl.cA])
-        if name == "constant":
-            gd0, d0, _ = reference_state(parameters)
-            return 1, np.array([cl.cA * gd0 * d0 * d0])
-    raise ValueError(f"unknown {kind} law {name!r}")
+    try:
+        code, constants = _LAWS[kind, name]
+    except KeyError:
+        raise ValueError(f"unknown {kind} law {name!r}") from None
+    return code, constants(parameters)
 
 
 def _registry_entry(kind: str, name: str) -> ClosureLaw:
@@ -276,11 +406,12 @@ def _registry_entry(kind: str, name: str) -> ClosureLaw:
 
 
 #: Segregation-velocity laws by name: ``law(gd, phi, p, prm) -> (f, df/dgd, df/dphi)``.
+#: The model dispatches through the same table (:func:`law_constants`).
 SEGREGATION_VELOCITIES: dict[str, ClosureLaw] = {
-    n: _registry_entry("velocity", n) for n in ("trewhela2021", "constant")
+    n: _registry_entry(k, n) for k, n in _LAWS if k == "velocity"
 }
 
 #: Diffusivity laws by name: ``law(gd, phi, p, prm) -> (D, dD/dgd, dD/dphi)``.
 DIFFUSIVITIES: dict[str, ClosureLaw] = {
-    n: _registry_entry("diffusivity", n) for n in ("utter_behringer2004", "constant")
+    n: _registry_entry(k, n) for k, n in _LAWS if k == "diffusivity"
 }

@@ -27,10 +27,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from .model import pressure_profile
 from .numbers import froude
 from .parameters import Parameters
-from .rheology import inverse_friction
-from .segregation import mean_diameter
+from .rheology import bidisperse_friction, inertial_number, inverse_friction
+from .segregation import mean_diameter, segregation_diffusion_ratio, segregation_function
 
 __all__ = [
     "SteadyState",
@@ -80,8 +81,10 @@ def _cumulative_integral(g_nodes: FloatArray, zh_out: FloatArray) -> FloatArray:
 
 
 def _ab(parameters: Parameters) -> tuple[float, float]:
-    R = parameters.material.size_ratio
-    return R - 1.0, parameters.closures.cE * (R - 1.0) ** 2
+    """``S(phi) = a + b (1 - phi)``: ``a = S(1) = R - 1``, ``b = S(0) - S(1) = cE (R - 1)^2``."""
+    R, cE = parameters.material.size_ratio, parameters.closures.cE
+    s0, s1 = (float(segregation_function(x, R, cE)) for x in (0.0, 1.0))
+    return s1, s0 - s1
 
 
 def potential_G(x: ArrayLike, a: float, b: float) -> FloatArray:
@@ -107,7 +110,7 @@ def _invert_G(g: FloatArray, a: float, b: float) -> FloatArray:
     x = g * (a + 0.5 * b)
     for _ in range(60):
         phi = 0.5 * (1.0 + np.tanh(0.5 * x))
-        S = a + b * (1.0 - phi)
+        S = a + b * (1.0 - phi)  # S(phi) in the form of _ab
         dx = (potential_G(x, a, b) - g) * S
         x = x - dx
         if np.all(np.abs(dx) <= 1e-14 * (1.0 + np.abs(x))):
@@ -115,11 +118,10 @@ def _invert_G(g: FloatArray, a: float, b: float) -> FloatArray:
     return x
 
 
-def _pressure(parameters: Parameters, zh: FloatArray) -> FloatArray:
-    m, c = parameters.material, parameters.cell
-    if c.pressure == "constant":
-        return np.full_like(zh, c.p0)
-    return c.p0 + m.grain_density * m.solids_fraction * m.gravity * parameters.depth * (1.0 - zh)
+def _lam(parameters: Parameters) -> float:
+    """``Lam = cB rho g h / (cA p0)`` [1]: the decay rate of G at p0."""
+    p0 = parameters.cell.p0
+    return parameters.depth * float(segregation_diffusion_ratio(p0, parameters))
 
 
 def _drop(parameters: Parameters, zh: FloatArray) -> FloatArray:
@@ -131,13 +133,11 @@ def _drop(parameters: Parameters, zh: FloatArray) -> FloatArray:
                 "the steady state mixes constant and shear-dependent closures: f/D then "
                 "depends on the shear rate and has no closed form"
             )
-        lam = cl.cB * m.grain_density * m.gravity * parameters.depth / (cl.cA * c.p0)
-        return lam * zh
+        return _lam(parameters) * zh
     if c.pressure == "constant":
-        lam = cl.cB * m.grain_density * m.gravity * parameters.depth / (cl.cA * c.p0)
-        return lam * zh
-    p = _pressure(parameters, zh)
-    p_bottom = float(_pressure(parameters, np.zeros(1))[0])
+        return _lam(parameters) * zh
+    p = pressure_profile(parameters, zh)
+    p_bottom = float(pressure_profile(parameters, np.zeros(1))[0])
     return cl.cB / (cl.cA * m.solids_fraction) * np.log(p_bottom / p)
 
 
@@ -187,10 +187,10 @@ def steady_velocity(
     m, rh, c = parameters.material, parameters.rheology, parameters.cell
     h = parameters.depth
     phi = steady_concentration(parameters, _ZQ)
-    p = _pressure(parameters, _ZQ)
-    pref = (1.0 - m.chi_mu * phi) / (1.0 - m.chi_mu)  # mubar = pref mu
+    p = pressure_profile(parameters, _ZQ)
+    pref = bidisperse_friction(1.0, phi, m.chi_mu)  # mubar = pref mu
     dbar = mean_diameter(phi, m.d_large, m.size_ratio)
-    scale = np.sqrt(p / m.grain_density) / dbar
+    scale = 1.0 / inertial_number(1.0, dbar, p, m.grain_density)  # du/dz = I scale
 
     def shear(tau: float) -> FloatArray:
         return np.asarray(inverse_friction(tau / (pref * p), rh) * scale)
