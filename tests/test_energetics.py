@@ -136,3 +136,23 @@ def test_rate_vector_matches_rates():
 def test_short_run_identity_through_time():
     ds = simulate(paper_parameters(0.8, 2.5), n_cells=30, t_max=5.0, rtol=1e-9)
     assert np.abs(ds.budget_residual_k.values).max() < 1e-6
+
+
+def test_budget_table_names_every_computed_term_once():
+    from segen.budgets import SHEAR_CELL_BUDGETS
+    from segen.energetics import RATES
+
+    names = [t.name for b in SHEAR_CELL_BUDGETS.values() for t in b.terms]
+    assert sorted(names) == sorted(RATES)  # each term computed, each in one budget
+    ds = cached_run(0.8, 2.5, 50, rtol=1e-5)
+    # the rates against the paper's expressions, written out here by hand
+    v = {k: ds[k].values for k in ds.data_vars}
+    np.testing.assert_array_equal(v["dE_gp_dt"], v["Psi_gps"] - v["Psi_gpd"])
+    np.testing.assert_array_equal(v["dE_k_dt"], v["Sigma_k"] - v["Psi_mu"])
+    np.testing.assert_allclose(v["dE_ks_dt"],
+                               v["Sigma_ks"] + v["Psi_ks"] - v["Psi_kd"] - v["Psi_mus"],
+                               rtol=0, atol=1e-15 * np.abs(v["Sigma_ks"]).max())
+    s = summary_of(ds)
+    for b in SHEAR_CELL_BUDGETS.values():
+        assert b.residual in s and b.residual in ds and f"{b.rate}_dim" in ds
+        assert s[b.residual] == float(ds[b.residual].values[-1])

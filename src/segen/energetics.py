@@ -1,14 +1,17 @@
 """Mechanical-energy budgets of the shear cell (paper sections 3 and 4.2).
 
 Every term is built from :meth:`segen.model.ShearCell.face_quantities`, the same face
-stresses and fluxes the right-hand side differentiates, so the discrete identities
+stresses and fluxes the right-hand side differentiates, so the discrete identities of
+the budget table :data:`segen.budgets.SHEAR_CELL_BUDGETS`
 
     dE_gp/dth = Psi_gps - Psi_gpd
     dE_k/dth  = Sigma_k - Psi_mu                      (mixture)
-    dE_ks/dth = Sigma_ks - Psi_mus + Psi_ks - Psi_kd  (small-grain species)
+    dE_ks/dth = Sigma_ks + Psi_ks - Psi_kd - Psi_mus  (small-grain species)
 
-hold to round-off at any state (MODEL.md section 5). Energies are per unit area in
-units of ``rho Phi g h^2``, rates in ``rho Phi g h u0`` (time ``h/u0``).
+hold to round-off at any state (``docs/model.md``, "Energetics"). Energies are per
+unit area in units of ``rho Phi g h^2``, rates in ``rho Phi g h u0`` (time ``h/u0``).
+The rates of change, residuals and Dataset variables are derived from that table by
+name (:data:`BUDGETS`); the fluxes are positive upward.
 
 Discrete forms: energies are sums over cells; ``Psi_gps``, ``Psi_gpd`` and the
 exchange terms ``Psi_ks``, ``Psi_kd`` are sums over interior faces (wall faces carry
@@ -19,53 +22,66 @@ half cell.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from .budgets import SHEAR_CELL_BUDGETS
 from .model import ShearCell, _face_kernel, as_kernel_inputs
 from .numbers import froude, stress_number
 
-__all__ = ["ENERGIES", "RATES", "energies", "energy_change", "rates", "rate_vector", "ATTRS"]
+__all__ = [
+    "BUDGETS", "ENERGIES", "RATES", "BudgetTerms", "energies", "energy_change", "rates",
+    "rate_vector", "budget_terms", "ATTRS",
+]
 
 FloatArray = NDArray[np.float64]
 
+#: The shear cell's budgets (:data:`segen.budgets.SHEAR_CELL_BUDGETS`): energy, terms, signs.
+BUDGETS = SHEAR_CELL_BUDGETS
+
+
+class BudgetTerms(NamedTuple):
+    """The budget terms at one state, as :func:`_rate_kernel` computes them [1].
+
+    Rates in units of ``rho Phi g h u0`` (time ``h/u0``); how each enters its budget is
+    :data:`BUDGETS`.
+    """
+
+    Psi_gps: float
+    Psi_gpd: float
+    Sigma_k: float
+    Psi_mu: float
+    Psi_ks: float
+    Psi_kd: float
+    Sigma_ks: float
+    Psi_mus: float
+
+
 #: Energy names, in the order of :func:`energies`.
-ENERGIES = ("E_gp", "E_k", "E_ks")
-#: Budget-term names, in the order of :func:`rate_vector`.
-RATES = ("Psi_gps", "Psi_gpd", "Sigma_k", "Psi_mu", "Psi_ks", "Psi_kd", "Sigma_ks", "Psi_mus")
+ENERGIES = tuple(b.energy for b in BUDGETS.values())
+#: Budget-term names, in the order of :func:`rate_vector` (the fields of BudgetTerms).
+RATES: tuple[str, ...] = BudgetTerms._fields
+
+_ENERGY_SCALE, _RATE_SCALE = "rho Phi g h^2", "rho Phi g h u0"
+
+
+def _attrs() -> dict[str, dict[str, str]]:
+    """CF-style metadata of every energetics variable, from the budget table."""
+    out: dict[str, dict[str, str]] = {}
+    for b in BUDGETS.values():
+        out[b.energy] = {"long_name": b.long_name, "units": "1", "scale": _ENERGY_SCALE}
+        out[b.rate] = {"long_name": f"rate of change of the {b.long_name}", "units": "1",
+                       "scale": _RATE_SCALE}
+        for t in b.terms:
+            out[t.name] = {"long_name": t.long_name, "units": "1", "scale": _RATE_SCALE}
+    return out
+
 
 #: CF-style metadata of every energetics variable (nondimensional).
-ATTRS: dict[str, dict[str, str]] = {
-    "E_gp": {"long_name": "gravitational potential energy of the small grains",
-             "symbol": "E_gp^(s)", "units": "1", "scale": "rho Phi g h^2"},
-    "E_k": {"long_name": "kinetic energy of the mixture", "symbol": "E_k",
-            "units": "1", "scale": "rho Phi g h^2"},
-    "E_ks": {"long_name": "kinetic energy of the small-grain species", "symbol": "E_k^(s)",
-             "units": "1", "scale": "rho Phi g h^2"},
-    "Psi_gps": {"long_name": "GPE change by segregation", "symbol": "Psi_gps",
-                "units": "1", "scale": "rho Phi g h u0"},
-    "Psi_gpd": {"long_name": "GPE change by diffusion (enters with a minus sign)",
-                "symbol": "Psi_gpd", "units": "1", "scale": "rho Phi g h u0"},
-    "Sigma_k": {"long_name": "KE production by the plate", "symbol": "Sigma_k",
-                "units": "1", "scale": "rho Phi g h u0"},
-    "Psi_mu": {"long_name": "KE dissipation by friction", "symbol": "Psi_mu",
-               "units": "1", "scale": "rho Phi g h u0"},
-    "Psi_ks": {"long_name": "species KE exchange by segregation", "symbol": "Psi_ks^(s)",
-               "units": "1", "scale": "rho Phi g h u0"},
-    "Psi_kd": {"long_name": "species KE exchange by diffusion (enters with a minus sign)",
-               "symbol": "Psi_kd^(s)", "units": "1", "scale": "rho Phi g h u0"},
-    "Sigma_ks": {"long_name": "species KE production by the plate", "symbol": "Sigma_k^(s)",
-                 "units": "1", "scale": "rho Phi g h u0"},
-    "Psi_mus": {"long_name": "species KE dissipation by friction", "symbol": "Psi_mu^(s)",
-                "units": "1", "scale": "rho Phi g h u0"},
-    "dE_gp_dt": {"long_name": "rate of change of the GPE", "symbol": "dE_gp/dth",
-                 "units": "1", "scale": "rho Phi g h u0"},
-    "dE_k_dt": {"long_name": "rate of change of the mixture KE", "symbol": "dE_k/dth",
-                "units": "1", "scale": "rho Phi g h u0"},
-    "dE_ks_dt": {"long_name": "rate of change of the species KE", "symbol": "dE_k^(s)/dth",
-                 "units": "1", "scale": "rho Phi g h u0"},
-}
+ATTRS: dict[str, dict[str, str]] = _attrs()
 
 
 def energies(model: ShearCell, y: FloatArray) -> FloatArray:
@@ -123,9 +139,14 @@ def rate_vector(model: ShearCell, y: FloatArray) -> FloatArray:
     * ``Sigma_ks = Pi phi_{N-1} uh_wall tau_N / p0``;
       ``Psi_mus = Pi sum_k tau_k Delta(phi uh)_k / p0``
     """
+    return np.array(budget_terms(model, y))
+
+
+def budget_terms(model: ShearCell, y: FloatArray) -> BudgetTerms:
+    """The budget terms at one state, by name [1] (see :func:`rate_vector`)."""
     prm = model.parameters
-    return np.asarray(_rate_kernel(np.asarray(y, dtype=np.float64), model.kernel_fields,
-                                   froude(prm) ** 2, stress_number(prm), prm.cell.p0))
+    return _rate_kernel(np.asarray(y, dtype=np.float64), model.kernel_fields,
+                        froude(prm) ** 2, stress_number(prm), prm.cell.p0)
 
 
 @njit(cache=True)
@@ -159,23 +180,24 @@ def _rate_kernel(y, k_in, Fr2, Pi, p0):
             dphiu = y[2 * k + 1] * y[2 * k] - y[2 * k - 1] * y[2 * k - 2]
         psi_mu += tau[k] / p0 * du[k] / u0
         psi_mus += tau[k] / p0 * dphiu
-    res = np.empty(8)
-    res[0] = psi_gps / N
-    res[1] = psi_gpd / N
-    res[2] = Pi * u_wall * tau[N] / p0
-    res[3] = Pi * psi_mu
-    res[4] = Fr2 * psi_ks
-    res[5] = Fr2 * psi_kd
-    res[6] = Pi * y[2 * N - 1] * u_wall * tau[N] / p0
-    res[7] = Pi * psi_mus
-    return res
+    return BudgetTerms(
+        Psi_gps=psi_gps / N,
+        Psi_gpd=psi_gpd / N,
+        Sigma_k=Pi * u_wall * tau[N] / p0,
+        Psi_mu=Pi * psi_mu,
+        Psi_ks=Fr2 * psi_ks,
+        Psi_kd=Fr2 * psi_kd,
+        Sigma_ks=Pi * y[2 * N - 1] * u_wall * tau[N] / p0,
+        Psi_mus=Pi * psi_mus,
+    )
 
 
 def rates(model: ShearCell, y: FloatArray) -> dict[str, float]:
-    """Budget terms and the three rates of change at one state, by name [1]."""
-    v = rate_vector(model, y)
-    out = dict(zip(RATES, (float(x) for x in v), strict=True))
-    out["dE_gp_dt"] = out["Psi_gps"] - out["Psi_gpd"]
-    out["dE_k_dt"] = out["Sigma_k"] - out["Psi_mu"]
-    out["dE_ks_dt"] = out["Sigma_ks"] - out["Psi_mus"] + out["Psi_ks"] - out["Psi_kd"]
+    """Budget terms and the rates of change ``dE_*_dt`` at one state, by name [1].
+
+    Each rate is the signed sum of its budget's terms (:data:`BUDGETS`).
+    """
+    out = {k: float(v) for k, v in budget_terms(model, y)._asdict().items()}
+    for b in BUDGETS.values():
+        out[b.rate] = float(b.rate_of(out))  # type: ignore[arg-type]
     return out

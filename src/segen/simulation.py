@@ -36,7 +36,8 @@ import numpy as np
 import xarray as xr
 
 from . import __version__
-from .energetics import ATTRS, ENERGIES, RATES, energies, energy_change, rate_vector
+from .budgets import Budget
+from .energetics import ATTRS, BUDGETS, ENERGIES, RATES, energies, energy_change, rate_vector
 from .model import ShearCell
 from .numbers import (
     degree_of_mixing,
@@ -186,8 +187,10 @@ def simulate(
             du * STEADY_SAFETY * T_u <= steady_tol and dphi * STEADY_SAFETY * T <= steady_tol
         )
 
+    k_gpd = RATES.index("Psi_gpd")
+
     def psi_gpd(t: float, y: np.ndarray) -> float:
-        return float(rate_vector(model, y)[1])
+        return float(rate_vector(model, y)[k_gpd])
 
     n_dec = opts.outputs_per_decade
     first = min(-3.0, math.log10(t_max) - 1.0)
@@ -197,7 +200,8 @@ def simulate(
         atol=opts.atol, jac=model.jacobian, jac_banded=model.jacobian_banded,
         bandwidth=model.bandwidth, steady=steady,
         integrand=lambda t, y: rate_vector(model, y),
-        sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min, component=1)],
+        sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min,
+                                 component=k_gpd)],
         max_wall_time=opts.max_wall_time, progress=progress,
     )
     return _dataset(model, res, opts)
@@ -216,30 +220,60 @@ def resolved_options(options: Mapping[str, Any]) -> dict[str, Any]:
     return RunOptions.from_mapping(options).resolved().to_dict()
 
 
-def _budget_residual(dE: np.ndarray, I: np.ndarray, I_abs: np.ndarray, signs: list[float],
-                     cols: list[int]) -> np.ndarray:
-    """``[E(t) - E(0) - int sum(terms)] / int sum |terms|`` (MODEL.md section 5).
+def _budget_residual(dE: np.ndarray, integrals: dict[str, np.ndarray],
+                     abs_integrals: dict[str, np.ndarray], budget: Budget) -> np.ndarray:
+    """``[E(t) - E(0) - int sum(sign * term)] / int sum |term|`` of one budget.
 
-    ``dE = E(t) - E(0)`` comes from :func:`segen.energetics.energy_change`.
+    ``dE = E(t) - E(0)`` comes from :func:`segen.energetics.energy_change`
+    (``docs/model.md``, "Energetics").
     """
-    integral = sum(s * I[:, c] for s, c in zip(signs, cols, strict=True))
-    scale = sum(I_abs[:, c] for c in cols)
+    integral = np.asarray(budget.rate_of(integrals))
+    scale = np.asarray(budget.magnitude_of(abs_integrals))
     with np.errstate(invalid="ignore", divide="ignore"):
         r = (dE - integral) / scale
     r[0] = 0.0
     return np.asarray(r)
 
 
-def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Dataset:
-    prm = model.parameters
-    h, u0, N = model.depth, prm.cell.u0, model.n_cells
-    t = res.t
-    uh, phi = model.split(res.y)
-    E = energies(model, res.y)
-    dE = energy_change(model, res.y, res.y[0])
-    R = np.array([rate_vector(model, y) for y in res.y])
+#: Summary field of each budget's equilibrium time (see :func:`equilibrium_time`).
+EQUILIBRIUM_TIMES = {"k": "ke_equilibrium_time", "gp": "gpe_equilibrium_time"}
+
+_Variables = dict[str, Any]
+
+
+class _Energetics:
+    """The energies, budget terms, their integrals and residuals of a run, by name."""
+
+    def __init__(self, model: ShearCell, res: Integration) -> None:
+        E = energies(model, res.y)
+        dE = energy_change(model, res.y, res.y[0])
+        R = np.array([rate_vector(model, y) for y in res.y])
+        self.energy = {name: E[:, k] for k, name in enumerate(ENERGIES)}
+        self.energy_change = {name: dE[:, k] for k, name in enumerate(ENERGIES)}
+        self.term = {name: R[:, k] for k, name in enumerate(RATES)}
+        self.integral = {name: res.integrals[:, k] for k, name in enumerate(RATES)}
+        abs_integral = {name: res.abs_integrals[:, k] for k, name in enumerate(RATES)}
+        self.rate = {b.rate: np.asarray(b.rate_of(self.term)) for b in BUDGETS.values()}
+        self.residual = {
+            b.residual: _budget_residual(self.energy_change[b.energy], self.integral,
+                                         abs_integral, b)
+            for b in BUDGETS.values()
+        }
+
+    def equilibrium_times(self, t: np.ndarray) -> dict[str, float | None]:
+        """Each budget's :func:`equilibrium_time` (after the initial output)."""
+        out: dict[str, float | None] = {}
+        for key, field_name in EQUILIBRIUM_TIMES.items():
+            b = BUDGETS[key]
+            out[field_name] = equilibrium_time(
+                t[1:], self.rate[b.rate][1:], np.asarray(b.magnitude_of(self.term))[1:])
+        return out
+
+
+def _coordinates(model: ShearCell, t: np.ndarray) -> _Variables:
+    h, u0 = model.depth, model.u0
     zc = model.grid.centres
-    coords = {
+    return {
         "time": ("time", t, {"units": "1", "long_name": "nondimensional time t u0/h",
                              "symbol": "th"}),
         "z": ("z", zc, {"units": "m", "long_name": "height above the fixed wall",
@@ -247,49 +281,63 @@ def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Data
         "t_s": ("time", t * h / u0, {"units": "s", "long_name": "time"}),
         "zh": ("z", zc / h, {"units": "1", "long_name": "nondimensional height z/h"}),
     }
-    # Build all variables first and the Dataset once (assigning one by one is slow).
-    v: dict[str, Any] = {}
-    v["u"] = (("time", "z"), uh * u0, {"units": "m s-1", "long_name": "streamwise velocity"})
-    v["phi"] = (("time", "z"), phi,
-                {"units": "1", "long_name": "small-grain concentration", "symbol": "phi_s"})
-    for k, name in enumerate(ENERGIES):
-        v[name] = ("time", E[:, k], ATTRS[name])
-    for k, name in enumerate(RATES):
-        v[name] = ("time", R[:, k], ATTRS[name])
-        v[f"int_{name}"] = ("time", res.integrals[:, k],
-                             {"units": "1", "long_name": f"time integral of {name} from th = 0"})
-    v["dE_gp_dt"] = ("time", R[:, 0] - R[:, 1], ATTRS["dE_gp_dt"])
-    v["dE_k_dt"] = ("time", R[:, 2] - R[:, 3], ATTRS["dE_k_dt"])
-    v["dE_ks_dt"] = ("time", R[:, 6] - R[:, 7] + R[:, 4] - R[:, 5], ATTRS["dE_ks_dt"])
-    Ia = res.abs_integrals
-    v["budget_residual_gp"] = (
-        "time", _budget_residual(dE[:, 0], res.integrals, Ia, [1, -1], [0, 1]),
-        {"units": "1", "long_name": "relative residual of the GPE budget"})
-    v["budget_residual_k"] = (
-        "time", _budget_residual(dE[:, 1], res.integrals, Ia, [1, -1], [2, 3]),
-        {"units": "1", "long_name": "relative residual of the mixture KE budget"})
-    v["budget_residual_ks"] = (
-        "time", _budget_residual(dE[:, 2], res.integrals, Ia, [1, -1, 1, -1], [6, 7, 4, 5]),
-        {"units": "1", "long_name": "relative residual of the species KE budget"})
-    v["M"] = ("time", degree_of_mixing(phi, prm.cell.phi_mean, 1.0 / N),
-               {"units": "1", "long_name": "degree of mixing", "symbol": "M_phi"})
-    # dimensional copies of the energetics (per unit area)
-    mat = prm.material
+
+
+def _field_variables(model: ShearCell, res: Integration) -> _Variables:
+    """Velocity, concentration and degree of mixing on (time, z) and time."""
+    uh, phi = model.split(res.y)
+    prm = model.parameters
+    return {
+        "u": (("time", "z"), uh * model.u0,
+              {"units": "m s-1", "long_name": "streamwise velocity"}),
+        "phi": (("time", "z"), phi,
+                {"units": "1", "long_name": "small-grain concentration", "symbol": "phi_s"}),
+        "M": ("time", degree_of_mixing(phi, prm.cell.phi_mean, 1.0 / model.n_cells),
+              {"units": "1", "long_name": "degree of mixing", "symbol": "M_phi"}),
+    }
+
+
+def _energetics_variables(model: ShearCell, en: _Energetics) -> _Variables:
+    """Energies, terms, their integrals, rates, residuals and dimensional copies."""
+    v: _Variables = {}
+    for name, values in (en.energy | en.term | en.rate).items():
+        v[name] = ("time", values, ATTRS[name])
+    for name, values in en.integral.items():
+        v[f"int_{name}"] = ("time", values,
+                            {"units": "1", "long_name": f"time integral of {name} from th = 0"})
+    for b in BUDGETS.values():
+        v[b.residual] = ("time", en.residual[b.residual],
+                         {"units": "1", "long_name": f"relative residual of the {b.energy} "
+                                                     f"budget ({b.long_name})"})
+    # dimensional copies (per unit area)
+    prm = model.parameters
+    mat, h = prm.material, model.depth
     e_scale = mat.grain_density * mat.solids_fraction * mat.gravity * h * h
-    r_scale = e_scale * u0 / h
-    for name in (*ENERGIES, *RATES, "dE_gp_dt", "dE_k_dt", "dE_ks_dt"):
-        is_energy = name in ENERGIES
+    r_scale = e_scale * model.u0 / h
+    for name, values in (en.energy | en.term | en.rate).items():
+        is_energy = name in en.energy
         v[f"{name}_dim"] = (
-            "time", v[name][1] * (e_scale if is_energy else r_scale),
+            "time", values * (e_scale if is_energy else r_scale),
             {"units": "J m-2" if is_energy else "W m-2",
              "long_name": ATTRS[name]["long_name"] + " (dimensional, per unit area)"},
         )
-    ds = xr.Dataset(v, coords=coords)
+    return v
+
+
+def _summary(model: ShearCell, res: Integration, en: _Energetics, options: RunOptions,
+             M_end: float) -> RunSummary:
+    """The :class:`~segen.options.RunSummary` of a finished run."""
+    prm = model.parameters
+    h, u0, t = model.depth, model.u0, res.t
+    _, phi = model.split(res.y)
     mass0, mass1 = float(np.sum(phi[0])), float(np.sum(phi[-1]))
     fq_end = model.face_quantities(res.y[-1])
     phase = res.crossings.get("phase", [])
-    Egp, Ek, Eks = (float(x) for x in E[-1])
-    summary = RunSummary(
+    Egp, Ek, Eks = (float(en.energy[name][-1]) for name in ENERGIES)
+    # budget-derived fields, by name
+    budget_fields: dict[str, Any] = en.equilibrium_times(t)
+    budget_fields.update({name: float(r[-1]) for name, r in en.residual.items()})
+    return RunSummary(
         mu0=prm.cell.mu0,
         size_ratio=prm.material.size_ratio,
         h=h,
@@ -302,7 +350,7 @@ def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Data
         E_k_species=Eks,
         Ri=float(richardson(Egp, Ek)),
         E_gp_fraction=Egp / (Egp + Ek),
-        M=float(v["M"][1][-1]),
+        M=M_end,
         mass_error=(mass1 - mass0) / mass0,
         wall_time_s=res.wall_time,
         nfev=res.nfev,
@@ -317,13 +365,7 @@ def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Data
         Fr=froude(prm),
         Pi=stress_number(prm),
         phase_time=phase[0] if phase else None,
-        ke_equilibrium_time=equilibrium_time(t[1:], (R[:, 2] - R[:, 3])[1:],
-                                             (R[:, 2] + R[:, 3])[1:]),
-        gpe_equilibrium_time=equilibrium_time(t[1:], (R[:, 0] - R[:, 1])[1:],
-                                              (np.abs(R[:, 0]) + np.abs(R[:, 1]))[1:]),
-        budget_residual_gp=float(ds["budget_residual_gp"].values[-1]),
-        budget_residual_k=float(ds["budget_residual_k"].values[-1]),
-        budget_residual_ks=float(ds["budget_residual_ks"].values[-1]),
+        **budget_fields,
         wall_stress=float(fq_end.stress[-1] / prm.cell.p0),
         inertial_min=float(np.nanmin(fq_end.inertial[1:-1])),
         inertial_max=float(np.nanmax(fq_end.inertial[1:-1])),
@@ -331,14 +373,24 @@ def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Data
         phi_max=float(phi.max()),
         cell_peclet=model.cell_peclet(),
         options=options,
-    ).to_dict()
+    )
+
+
+def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Dataset:
+    """The run as a Dataset: fields, energetics, and the summary in the attributes."""
+    en = _Energetics(model, res)
+    fields_ = _field_variables(model, res)
+    # Build all variables first and the Dataset once (assigning one by one is slow).
+    ds = xr.Dataset(fields_ | _energetics_variables(model, en),
+                    coords=_coordinates(model, res.t))
+    summary = _summary(model, res, en, options, float(fields_["M"][1][-1])).to_dict()
     ds.attrs = {
         "title": "segen shear-cell run",
         "Conventions": "CF-1.8",
         "source": f"segen {__version__}",
         "segen_version": __version__,
         "history": f"{time.strftime('%Y-%m-%dT%H:%M:%S')} segen.simulate",
-        "parameters": prm.to_json(),
+        "parameters": model.parameters.to_json(),
         "initial_state": summary["initial"],
         "stress_regularisation": model.stress_regularisation,
         "solver": json.dumps({k: summary[k] for k in ("method", "rtol", "atol", "nfev", "njev",
