@@ -101,13 +101,22 @@ def test_quadrature_of_terms_equals_energy_change_on_a_run():
 
 def test_phase_time_of_the_reference_run():
     s = summary_of(cached_run(0.8, 2.5))
-    assert s["phase_time"] == pytest.approx(1.466e4, rel=0.02)
+    # independent reference values: 14786 / 14689 / 14638 at 100 / 200 / 400 cells
+    assert s["phase_time"] == pytest.approx(14689.0, abs=1.0)
     ds = cached_run(0.8, 2.5)
     # Psi_gpd is positive before the phase time and negative after it
     t = ds.time.values
     before = (t > 100) & (t < 0.9 * s["phase_time"])
     after = (t > 1.1 * s["phase_time"])
     assert np.all(ds.Psi_gpd.values[before] > 0) and np.all(ds.Psi_gpd.values[after] < 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_cells, reference", [(100, 14786.0), (400, 14638.0)])
+def test_phase_time_at_other_resolutions_matches_the_reference_values(n_cells, reference):
+    # independent reference values at mu0 = 0.8, R = 2.5, given to 5 digits
+    s = summary_of(cached_run(0.8, 2.5, n_cells))
+    assert s["phase_time"] == pytest.approx(reference, abs=1.0)
 
 
 def test_kinetic_energy_equilibrates_long_before_the_potential_energy():

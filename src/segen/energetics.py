@@ -89,7 +89,7 @@ def energies(model: ShearCell, y: FloatArray) -> FloatArray:
 
     ``E_gp = int phi zh dzh``, ``E_k = (Fr^2/2) int uh^2 dzh``,
     ``E_ks = (Fr^2/2) int phi uh^2 dzh`` (paper eqs. ``n_dgpe_dt``, ``n_dke_dt``;
-    mixture KE as in MODEL.md section 5).
+    mixture KE as in ``docs/model.md``, section 6).
     """
     uh, phi = model.split(y)
     N = model.n_cells

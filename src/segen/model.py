@@ -1,10 +1,10 @@
 """The shear cell: coupled momentum and segregation in finite volumes.
 
 This is the only place where the closures meet the grid (paper section 4,
-eq. ``nseg``, solved in dimensional form as MODEL.md section 4 requires)::
+eq. ``nseg``, solved in dimensional form: ``docs/model.md``, section 1)::
 
     rho Phi du/dt = d tau / dz,          tau = mubar(I, phi) p sign(du/dz)
-    dphi/dt = d/dz [ f phi (1 - phi) + D dphi/dz ]
+    dphi/dt = -dJ/dz,                    J = -f phi (1 - phi) - D dphi/dz
 
 Unknowns are cell averages of ``uh = u/u0`` and ``phi``, interleaved
 ``y = [uh_0, phi_0, uh_1, phi_1, ...]`` so the Jacobian is banded (3 sub- and 3
@@ -61,7 +61,7 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-#: Start-from-rest regularisation of the stress (MODEL.md section 4). At a face at
+#: Start-from-rest regularisation of the stress (``docs/model.md``, section 3). At a face at
 #: rest ``d tau / d gammadot`` is infinite and ``tau`` flips sign with ``gammadot``
 #: within any tolerance (``mu(1e-30) = 0.16``), which stalls a stiff integrator. The
 #: stress is evaluated as ``tau = mubar(I_e) p I / I_e`` with
@@ -301,7 +301,7 @@ class ShearCell:
         self, kind: str | ArrayLike | Callable[[FloatArray], ArrayLike] = "graded",
         phi_mean: float | None = None,
     ) -> FloatArray:
-        """Layer at rest with a chosen concentration profile (MODEL.md section 4).
+        """Layer at rest with a chosen concentration profile (paper section 4).
 
         Parameters
         ----------

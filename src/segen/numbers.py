@@ -1,4 +1,4 @@
-"""Dimensionless numbers, measures and time scales (MODEL.md section 6).
+"""Dimensionless numbers, measures and time scales (``docs/model.md``, section 8).
 
 The numbers that characterise a run are computed from its known parameters (inputs,
 not fields), at the reference state ``gammadot0 = u0/h``, ``dbar0 = dbar(phibar)``,
@@ -45,7 +45,7 @@ def stress_number(parameters: Parameters) -> float:
     """``Pi = p0 / (rho Phi g h)`` [1]: prefactor of the stress terms of the KE budget.
 
     With stresses scaled by p0, ``dE_k/dth = Pi [(uh tauh)|_top - int tauh duh/dzh]``
-    (MODEL.md section 5). The paper writes ``Fr^2``, equal to Pi only when
+    (``docs/model.md``, section 6). The paper writes ``Fr^2``, equal to Pi only when
     ``p0 = rho Phi u0^2``.
     """
     m = parameters.material
@@ -103,7 +103,7 @@ def schmidt(parameters: Parameters, variant: str = "secant") -> float:
     """Schmidt number ``Sc = nu_g / D0`` [1] (see :func:`granular_viscosity`).
 
     The paper does not print its Sc; the secant viscosity is our documented choice,
-    the tangent one a variant (MODEL.md section 6).
+    the tangent one a variant (``docs/model.md``, section 8).
     """
     return granular_viscosity(parameters, variant) / reference_diffusivity(parameters)
 
@@ -140,7 +140,7 @@ def degree_of_mixing(phi: ArrayLike, phi_mean: float, dzh: float) -> np.ndarray:
     -----
     ``var = int_0^1 (phi - phibar)^2 dzh``; 0 fully segregated, 1 perfectly mixed.
     The paper's ``1 - sigma^2 / sigma_sg^2`` with ``sigma_sg^2 = 1/2`` agrees at
-    phibar = 1/2 when its variance sums both species (MODEL.md section 6).
+    phibar = 1/2 when its variance sums both species (``docs/model.md``, section 8).
     """
     p = np.asarray(phi, dtype=float)
     var = np.sum((p - phi_mean) ** 2, axis=-1) * dzh
@@ -174,7 +174,7 @@ def time_scales(parameters: Parameters) -> TimeScales:
     -----
     The relaxation time is that of the slowest mode of the linearised concentration
     equation with constant ``f`` and ``D``: decay rate ``D0 (pi^2 + Pe^2/4) / h^2``
-    (MODEL.md section 4).
+    (``docs/model.md``, section 4).
     """
     h = parameters.depth
     D0 = reference_diffusivity(parameters)

@@ -1,9 +1,11 @@
 """Granular rheology: inertial number, mu(I) and its partial regularisation.
 
-Pure, vectorised numpy functions. The friction law is that of Jop et al. (2006)
+Each law is written once, as a compiled scalar function (``*_law``, ``friction_scalar``)
+that the model's face kernel calls; the public vectorised functions apply the same
+function to arrays. The friction law is that of Jop et al. (2006)
 extended by Barker & Gray (2017) with a large-I slope ``mu_inf`` and a low-I branch
 ``sqrt(alpha / ln(A / I))``; where that branch takes over (``I1``) and the constant
-``A`` follow one of four documented choices (MODEL.md section 3,
+``A`` follow one of four documented choices (``docs/model.md``, section 5;
 :data:`segen.parameters.REGULARISATIONS`).
 
 References
@@ -51,7 +53,8 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-#: I1 of the "paper" choice: the printed 0.005 is a misprint for 0.004 (MODEL.md 3).
+#: I1 of the "paper" choice: the printed 0.005 is a misprint for 0.004
+#: (``docs/model.md``, section 5).
 I1_PAPER = 0.004
 #: The table's literal constants (discontinuous).
 I1_PRINTED, A_PRINTED = 0.005, 1.5647e4
@@ -255,7 +258,7 @@ def _continuity_A(I1: float, rheology: Rheology) -> float:
 
 @lru_cache(maxsize=64)
 def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
-    """The constants I1 and A of the chosen regularisation (MODEL.md section 3).
+    """The constants I1 and A of the chosen regularisation (``docs/model.md``, section 5).
 
     Parameters
     ----------

@@ -1,7 +1,9 @@
 """Segregation and diffusion closures for a bidisperse mixture.
 
-Plain vectorised functions named after the quantity and its source, plus two
-registries (plain dicts) from which a model picks a law by name. A registry entry
+Each law is written once as a compiled scalar function (``*_law``) that the model's
+face kernel calls; the public vectorised functions, named after the quantity and its
+source, apply the same function to arrays. Two registries (plain dicts) name the
+closures a run may pick; the model dispatches through the same table. A registry entry
 ``law(shear_rate, phi, pressure, parameters)`` returns the coefficient and its
 partial derivatives with respect to the shear rate and to phi, which the model's
 analytic Jacobian needs.
@@ -249,7 +251,7 @@ def reference_state(parameters: Parameters) -> tuple[float, float, float]:
     """Reference shear rate u0/h [s-1], diameter dbar(phibar) [m] and pressure p0 [Pa].
 
     These define the constant-coefficient closures and the dimensionless numbers
-    (MODEL.md section 6).
+    (``docs/model.md``, section 8).
     """
     m, c = parameters.material, parameters.cell
     gd0 = c.u0 / parameters.depth

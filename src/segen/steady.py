@@ -1,4 +1,4 @@
-"""Semi-analytic steady states of the shear cell (MODEL.md section 7).
+"""Semi-analytic steady states of the shear cell (``docs/model.md``, section 10).
 
 An independent check of the integrated runs, never a substitute for them.
 
@@ -225,7 +225,7 @@ class SteadyState:
 
 
 def steady_state(parameters: Parameters) -> SteadyState:
-    """``E_gp``, ``E_k``, ``M``, ``Ri`` and tau of the steady state (MODEL.md section 7).
+    """``E_gp``, ``E_k``, ``M``, ``Ri`` and tau of the steady state (``docs/model.md``, 10).
 
     Integrals by composite Gauss-Legendre quadrature (400 panels x 8 points).
     """
