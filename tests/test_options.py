@@ -1,6 +1,7 @@
 """RunOptions and RunSummary: ranges, types, round trips, and what simulate makes of them."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -54,6 +55,9 @@ def test_unknown_key_lists_the_known_ones():
     assert "'rtoll'" in str(e.value) and "steady_tol" in str(e.value)
     with pytest.raises(InputError):
         check_run_options({"cells": 100})
+    check_run_options({"initial": "profile.txt", "rtol": 1e-6})  # a file, read by the CLI
+    with pytest.raises(InputError, match="initial"):
+        check_run_options({"initial": 3})
 
 
 def test_mapping_round_trip_and_integers_for_floats():
@@ -115,3 +119,16 @@ def test_summary_record_is_the_stored_mapping():
     rec = RunSummary.from_mapping(s)
     assert rec.to_dict() == s
     assert rec.options == RunOptions(n_cells=50, rtol=1e-5).resolved()
+
+
+def test_cli_run_options_are_checked_and_a_profile_file_still_works(tmp_path, capsys):
+    from segen.cli import main
+
+    assert main(["run", "--cells", "30", "--rtol", "1"]) == 2
+    assert "rtol" in capsys.readouterr().err
+    profile = tmp_path / "phi.txt"
+    profile.write_text("\n".join(["0.3"] * 30))
+    assert main(["run", "--cells", "30", "--initial", str(profile), "--t-max", "1",
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["initial"] == "user profile" and s["n_cells"] == 30

@@ -49,7 +49,7 @@ from .numbers import (
     stress_number,
     time_scales,
 )
-from .options import RunOptions, RunSummary
+from .options import INITIAL_STATES, RunOptions, RunSummary
 from .parameters import Parameters
 from .solver import Integration, SignChange, integrate
 
@@ -209,8 +209,16 @@ def simulate(
 
 def check_run_options(options: Mapping[str, Any]) -> None:
     """Raise an :class:`~segen.errors.InputError` for an unknown, mistyped or
-    out-of-range option (:meth:`segen.options.RunOptions.from_mapping`)."""
-    RunOptions.from_mapping(options)
+    out-of-range option (:meth:`segen.options.RunOptions.from_mapping`).
+
+    A string ``initial`` other than a named state is taken for a file name, which
+    the caller reads (``segen run --initial FILE``); only its type is checked here.
+    """
+    opts = dict(options)
+    initial = opts.get("initial")
+    if isinstance(initial, str) and initial not in INITIAL_STATES:
+        del opts["initial"]
+    RunOptions.from_mapping(opts)
 
 
 def resolved_options(options: Mapping[str, Any]) -> dict[str, Any]:
