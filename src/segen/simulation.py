@@ -29,16 +29,16 @@ import logging
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 import xarray as xr
-from numpy.typing import ArrayLike
 
 from . import __version__
-from .energetics import ATTRS, ENERGIES, RATES, energies, energy_change, rate_vector
-from .model import STRESS_I_REG, ShearCell
+from .budgets import Budget
+from .energetics import ATTRS, BUDGETS, ENERGIES, RATES, energies, energy_change, rate_vector
+from .model import ShearCell
 from .numbers import (
     degree_of_mixing,
     froude,
@@ -49,16 +49,18 @@ from .numbers import (
     stress_number,
     time_scales,
 )
+from .options import INITIAL_STATES, RunOptions, RunSummary
 from .parameters import Parameters
 from .solver import Integration, SignChange, integrate
 
 __all__ = [
-    "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS", "RUN_OPTIONS",
+    "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS",
     "check_run_options", "resolved_options",
 ]
 
 log = logging.getLogger(__name__)
-DEFAULT_CELLS = 200
+#: Default resolution (the default of :attr:`segen.options.RunOptions.n_cells`).
+DEFAULT_CELLS = RunOptions().n_cells
 #: Safety factor of the steady-state criterion.
 STEADY_SAFETY = 3.0
 #: Relative balance that defines "reached equilibrium" (see :func:`equilibrium_time`).
@@ -112,18 +114,10 @@ def equilibrium_time(
 
 def simulate(
     parameters: Parameters,
+    options: RunOptions | None = None,
     *,
-    n_cells: int = DEFAULT_CELLS,
-    initial: str | ArrayLike | Callable[[np.ndarray], ArrayLike] = "graded",
-    method: str = "BandedBDF",
-    rtol: float = 1e-8,
-    atol: float | None = None,
-    steady_tol: float = 1e-9,
-    t_max: float = 1e8,
-    outputs_per_decade: int = 20,
-    max_wall_time: float | None = None,
-    stress_regularisation: float = STRESS_I_REG,
     progress: Callable[[float], None] | None = None,
+    **overrides: Any,
 ) -> xr.Dataset:
     """Shear a layer from rest until segregation and remixing balance.
 
@@ -131,53 +125,33 @@ def simulate(
     ----------
     parameters : Parameters
         The run (see :func:`segen.parameters.paper_parameters`).
-    n_cells : int
-        Number of finite-volume cells N.
-    initial : str, array_like or callable
-        Initial concentration (see :meth:`ShearCell.initial_state`); velocity at rest.
-    method : {"BandedBDF", "BDF", "Radau", "LSODA"}
-        Stiff integrator: :class:`segen.bdf.BandedBDF` (default; scipy's BDF algorithm,
-        step for step, with compiled banded linear algebra) or one of scipy's.
-    rtol, atol : float
-        Integrator tolerances (``atol`` defaults to ``rtol / 100``) [1].
-    steady_tol : float
-        Accuracy wanted of the steady fields; sets the stopping criterion [1].
-    t_max : float
-        Time limit [th].
-    outputs_per_decade : int
-        Log-spaced output times from th = 1e-3.
-    max_wall_time : float, optional
-        Wall-clock limit [s].
-    stress_regularisation : float
-        ``I_reg`` of the start-from-rest regularisation (:data:`segen.model.STRESS_I_REG`).
+    options : RunOptions, optional
+        Resolution, initial state, integrator, tolerances and stopping rule (the
+        defaults of :class:`segen.options.RunOptions` if omitted).
     progress : callable, optional
         Called with th after every step.
+    **overrides
+        Fields of :class:`~segen.options.RunOptions` (``n_cells=400, rtol=1e-6``)
+        replacing those of ``options``.
 
     Returns
     -------
     xarray.Dataset
         Fields ``u`` [m s-1], ``phi`` [1] on (time, z); energies, budget terms and
         rates on time; cumulative integrals ``int_<term>``; budget residuals; a JSON
-        ``summary`` attribute (also returned by :func:`segen.io.summary_of`).
+        ``summary`` attribute (a :class:`~segen.options.RunSummary`, read back by
+        :func:`segen.io.summary_of`).
 
     Raises
     ------
+    segen.errors.InputError
+        For an unknown option or a value out of its range.
     segen.solver.SolverError
         If the integrator fails (the message says when, why and what to try).
     """
-    if not (rtol > 0 and math.isfinite(rtol)):
-        raise ValueError(f"rtol = {rtol!r} must be positive")
-    if atol is None:
-        atol = rtol * 1e-2
-    if not (atol > 0 and math.isfinite(atol)):
-        raise ValueError(f"atol = {atol!r} must be positive")
-    if not (steady_tol > 0):
-        raise ValueError(f"steady_tol = {steady_tol!r} must be positive")
-    if not (t_max > 0):
-        raise ValueError(f"t_max = {t_max!r} must be positive")
-    if int(n_cells) != n_cells:
-        raise ValueError(f"n_cells = {n_cells!r} must be an integer")
-    model = ShearCell(parameters, n_cells, stress_regularisation)
+    opts = RunOptions.from_mapping(overrides, base=options).resolved()
+    assert opts.atol is not None  # resolved() fills it in
+    model = ShearCell(parameters, opts.n_cells, opts.stress_regularisation)
     pe_cell = model.cell_peclet()
     if pe_cell > 2.0:
         warnings.warn(
@@ -187,10 +161,11 @@ def simulate(
             ResolutionWarning,
             stacklevel=2,
         )
-    y0 = model.initial_state(initial)
+    y0 = model.initial_state(opts.initial_profile)
     ts = time_scales(parameters).nondimensional()
     T_u, T_phi = max(ts["momentum"], 1e-3), ts["relaxation"]
     t_min = 10.0 * T_u
+    steady_tol, t_max = opts.steady_tol, opts.t_max
 
     checkpoints: list[tuple[float, float]] = []  # (th, max |dphi/dth|) as th doubles
 
@@ -212,84 +187,101 @@ def simulate(
             du * STEADY_SAFETY * T_u <= steady_tol and dphi * STEADY_SAFETY * T <= steady_tol
         )
 
-    def psi_gpd(t: float, y: np.ndarray) -> float:
-        return float(rate_vector(model, y)[1])
+    k_gpd = RATES.index("Psi_gpd")
 
-    n_dec = max(1, int(outputs_per_decade))
+    def psi_gpd(t: float, y: np.ndarray) -> float:
+        return float(rate_vector(model, y)[k_gpd])
+
+    n_dec = opts.outputs_per_decade
     first = min(-3.0, math.log10(t_max) - 1.0)
     out_t = np.logspace(first, math.log10(t_max), int(n_dec * (math.log10(t_max) - first)) + 1)
     res = integrate(
-        model.rhs, y0, t_max=t_max, output_times=out_t, method=method, rtol=rtol, atol=atol,
-        jac=model.jacobian, jac_banded=model.jacobian_banded, bandwidth=model.bandwidth,
-        steady=steady, integrand=lambda t, y: rate_vector(model, y),
-        sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min, component=1)],
-        max_wall_time=max_wall_time, progress=progress,
+        model.rhs, y0, t_max=t_max, output_times=out_t, method=opts.method, rtol=opts.rtol,
+        atol=opts.atol, jac=model.jacobian, jac_banded=model.jacobian_banded,
+        bandwidth=model.bandwidth, steady=steady,
+        integrand=lambda t, y: rate_vector(model, y),
+        sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min,
+                                 component=k_gpd)],
+        max_wall_time=opts.max_wall_time, progress=progress,
     )
-    options = dict(n_cells=model.n_cells, method=method, rtol=rtol, atol=atol,
-                   steady_tol=steady_tol, t_max=t_max, outputs_per_decade=outputs_per_decade,
-                   max_wall_time=max_wall_time, stress_regularisation=stress_regularisation,
-                   initial=initial if isinstance(initial, str) else "user profile")
-    return _dataset(model, res, options)
+    return _dataset(model, res, opts)
 
 
-#: Options of :func:`simulate` that a config or study file may set, with their types.
-RUN_OPTIONS: dict[str, tuple[type, ...]] = {
-    "n_cells": (int,), "initial": (str,), "method": (str,), "rtol": (int, float),
-    "atol": (int, float, type(None)), "steady_tol": (int, float), "t_max": (int, float),
-    "outputs_per_decade": (int,), "max_wall_time": (int, float, type(None)),
-    "stress_regularisation": (int, float),
-}
+def check_run_options(options: Mapping[str, Any]) -> None:
+    """Raise an :class:`~segen.errors.InputError` for an unknown, mistyped or
+    out-of-range option (:meth:`segen.options.RunOptions.from_mapping`).
 
-
-def check_run_options(options: dict[str, Any]) -> None:
-    """Raise a ValueError naming the first unknown or mistyped option of :func:`simulate`."""
-    for key, value in options.items():
-        if key not in RUN_OPTIONS:
-            raise ValueError(f"unknown run option {key!r} (known: {', '.join(RUN_OPTIONS)})")
-        if isinstance(value, bool) or not isinstance(value, RUN_OPTIONS[key]):
-            raise ValueError(f"run option {key} = {value!r} has the wrong type")
-
-
-def resolved_options(options: dict[str, Any]) -> dict[str, Any]:
-    """The options :func:`simulate` will use: ``options`` over its defaults.
-
-    These are stored in every run's summary, so that a study can tell whether a
-    finished file was made with the options it asks for.
+    A string ``initial`` other than a named state is taken for a file name, which
+    the caller reads (``segen run --initial FILE``); only its type is checked here.
     """
-    import inspect
-
-    sig = inspect.signature(simulate)
-    out = {k: sig.parameters[k].default for k in RUN_OPTIONS}
-    out.update(options)
-    if out["atol"] is None:
-        out["atol"] = out["rtol"] * 1e-2
-    return out
+    opts = dict(options)
+    initial = opts.get("initial")
+    if isinstance(initial, str) and initial not in INITIAL_STATES:
+        del opts["initial"]
+    RunOptions.from_mapping(opts)
 
 
-def _budget_residual(dE: np.ndarray, I: np.ndarray, I_abs: np.ndarray, signs: list[float],
-                     cols: list[int]) -> np.ndarray:
-    """``[E(t) - E(0) - int sum(terms)] / int sum |terms|`` (MODEL.md section 5).
+def resolved_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The options :func:`simulate` will use, ``options`` over the defaults, as stored
+    in every run's summary (so that a study can tell whether a finished file was made
+    with the options it asks for)."""
+    return RunOptions.from_mapping(options).resolved().to_dict()
 
-    ``dE = E(t) - E(0)`` comes from :func:`segen.energetics.energy_change`.
+
+def _budget_residual(dE: np.ndarray, integrals: dict[str, np.ndarray],
+                     abs_integrals: dict[str, np.ndarray], budget: Budget) -> np.ndarray:
+    """``[E(t) - E(0) - int sum(sign * term)] / int sum |term|`` of one budget.
+
+    ``dE = E(t) - E(0)`` comes from :func:`segen.energetics.energy_change`
+    (``docs/model.md``, "Energetics").
     """
-    integral = sum(s * I[:, c] for s, c in zip(signs, cols, strict=True))
-    scale = sum(I_abs[:, c] for c in cols)
+    integral = np.asarray(budget.rate_of(integrals))
+    scale = np.asarray(budget.magnitude_of(abs_integrals))
     with np.errstate(invalid="ignore", divide="ignore"):
         r = (dE - integral) / scale
     r[0] = 0.0
     return np.asarray(r)
 
 
-def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.Dataset:
-    prm = model.parameters
-    h, u0, N = model.depth, prm.cell.u0, model.n_cells
-    t = res.t
-    uh, phi = model.split(res.y)
-    E = energies(model, res.y)
-    dE = energy_change(model, res.y, res.y[0])
-    R = np.array([rate_vector(model, y) for y in res.y])
+#: Summary field of each budget's equilibrium time (see :func:`equilibrium_time`).
+EQUILIBRIUM_TIMES = {"k": "ke_equilibrium_time", "gp": "gpe_equilibrium_time"}
+
+_Variables = dict[str, Any]
+
+
+class _Energetics:
+    """The energies, budget terms, their integrals and residuals of a run, by name."""
+
+    def __init__(self, model: ShearCell, res: Integration) -> None:
+        E = energies(model, res.y)
+        dE = energy_change(model, res.y, res.y[0])
+        R = np.array([rate_vector(model, y) for y in res.y])
+        self.energy = {name: E[:, k] for k, name in enumerate(ENERGIES)}
+        self.energy_change = {name: dE[:, k] for k, name in enumerate(ENERGIES)}
+        self.term = {name: R[:, k] for k, name in enumerate(RATES)}
+        self.integral = {name: res.integrals[:, k] for k, name in enumerate(RATES)}
+        abs_integral = {name: res.abs_integrals[:, k] for k, name in enumerate(RATES)}
+        self.rate = {b.rate: np.asarray(b.rate_of(self.term)) for b in BUDGETS.values()}
+        self.residual = {
+            b.residual: _budget_residual(self.energy_change[b.energy], self.integral,
+                                         abs_integral, b)
+            for b in BUDGETS.values()
+        }
+
+    def equilibrium_times(self, t: np.ndarray) -> dict[str, float | None]:
+        """Each budget's :func:`equilibrium_time` (after the initial output)."""
+        out: dict[str, float | None] = {}
+        for key, field_name in EQUILIBRIUM_TIMES.items():
+            b = BUDGETS[key]
+            out[field_name] = equilibrium_time(
+                t[1:], self.rate[b.rate][1:], np.asarray(b.magnitude_of(self.term))[1:])
+        return out
+
+
+def _coordinates(model: ShearCell, t: np.ndarray) -> _Variables:
+    h, u0 = model.depth, model.u0
     zc = model.grid.centres
-    coords = {
+    return {
         "time": ("time", t, {"units": "1", "long_name": "nondimensional time t u0/h",
                              "symbol": "th"}),
         "z": ("z", zc, {"units": "m", "long_name": "height above the fixed wall",
@@ -297,108 +289,117 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
         "t_s": ("time", t * h / u0, {"units": "s", "long_name": "time"}),
         "zh": ("z", zc / h, {"units": "1", "long_name": "nondimensional height z/h"}),
     }
-    # Build all variables first and the Dataset once (assigning one by one is slow).
-    v: dict[str, Any] = {}
-    v["u"] = (("time", "z"), uh * u0, {"units": "m s-1", "long_name": "streamwise velocity"})
-    v["phi"] = (("time", "z"), phi,
-                {"units": "1", "long_name": "small-grain concentration", "symbol": "phi_s"})
-    for k, name in enumerate(ENERGIES):
-        v[name] = ("time", E[:, k], ATTRS[name])
-    for k, name in enumerate(RATES):
-        v[name] = ("time", R[:, k], ATTRS[name])
-        v[f"int_{name}"] = ("time", res.integrals[:, k],
-                             {"units": "1", "long_name": f"time integral of {name} from th = 0"})
-    v["dE_gp_dt"] = ("time", R[:, 0] - R[:, 1], ATTRS["dE_gp_dt"])
-    v["dE_k_dt"] = ("time", R[:, 2] - R[:, 3], ATTRS["dE_k_dt"])
-    v["dE_ks_dt"] = ("time", R[:, 6] - R[:, 7] + R[:, 4] - R[:, 5], ATTRS["dE_ks_dt"])
-    Ia = res.abs_integrals
-    v["budget_residual_gp"] = (
-        "time", _budget_residual(dE[:, 0], res.integrals, Ia, [1, -1], [0, 1]),
-        {"units": "1", "long_name": "relative residual of the GPE budget"})
-    v["budget_residual_k"] = (
-        "time", _budget_residual(dE[:, 1], res.integrals, Ia, [1, -1], [2, 3]),
-        {"units": "1", "long_name": "relative residual of the mixture KE budget"})
-    v["budget_residual_ks"] = (
-        "time", _budget_residual(dE[:, 2], res.integrals, Ia, [1, -1, 1, -1], [6, 7, 4, 5]),
-        {"units": "1", "long_name": "relative residual of the species KE budget"})
-    v["M"] = ("time", degree_of_mixing(phi, prm.cell.phi_mean, 1.0 / N),
-               {"units": "1", "long_name": "degree of mixing", "symbol": "M_phi"})
-    # dimensional copies of the energetics (per unit area)
-    mat = prm.material
+
+
+def _field_variables(model: ShearCell, res: Integration) -> _Variables:
+    """Velocity, concentration and degree of mixing on (time, z) and time."""
+    uh, phi = model.split(res.y)
+    prm = model.parameters
+    return {
+        "u": (("time", "z"), uh * model.u0,
+              {"units": "m s-1", "long_name": "streamwise velocity"}),
+        "phi": (("time", "z"), phi,
+                {"units": "1", "long_name": "small-grain concentration", "symbol": "phi_s"}),
+        "M": ("time", degree_of_mixing(phi, prm.cell.phi_mean, 1.0 / model.n_cells),
+              {"units": "1", "long_name": "degree of mixing", "symbol": "M_phi"}),
+    }
+
+
+def _energetics_variables(model: ShearCell, en: _Energetics) -> _Variables:
+    """Energies, terms, their integrals, rates, residuals and dimensional copies."""
+    v: _Variables = {}
+    for name, values in (en.energy | en.term | en.rate).items():
+        v[name] = ("time", values, ATTRS[name])
+    for name, values in en.integral.items():
+        v[f"int_{name}"] = ("time", values,
+                            {"units": "1", "long_name": f"time integral of {name} from th = 0"})
+    for b in BUDGETS.values():
+        v[b.residual] = ("time", en.residual[b.residual],
+                         {"units": "1", "long_name": f"relative residual of the {b.energy} "
+                                                     f"budget ({b.long_name})"})
+    # dimensional copies (per unit area)
+    prm = model.parameters
+    mat, h = prm.material, model.depth
     e_scale = mat.grain_density * mat.solids_fraction * mat.gravity * h * h
-    r_scale = e_scale * u0 / h
-    for name in (*ENERGIES, *RATES, "dE_gp_dt", "dE_k_dt", "dE_ks_dt"):
-        is_energy = name in ENERGIES
+    r_scale = e_scale * model.u0 / h
+    for name, values in (en.energy | en.term | en.rate).items():
+        is_energy = name in en.energy
         v[f"{name}_dim"] = (
-            "time", v[name][1] * (e_scale if is_energy else r_scale),
+            "time", values * (e_scale if is_energy else r_scale),
             {"units": "J m-2" if is_energy else "W m-2",
              "long_name": ATTRS[name]["long_name"] + " (dimensional, per unit area)"},
         )
-    ds = xr.Dataset(v, coords=coords)
+    return v
+
+
+def _summary(model: ShearCell, res: Integration, en: _Energetics, options: RunOptions,
+             M_end: float) -> RunSummary:
+    """The :class:`~segen.options.RunSummary` of a finished run."""
+    prm = model.parameters
+    h, u0, t = model.depth, model.u0, res.t
+    _, phi = model.split(res.y)
     mass0, mass1 = float(np.sum(phi[0])), float(np.sum(phi[-1]))
     fq_end = model.face_quantities(res.y[-1])
     phase = res.crossings.get("phase", [])
-    Egp, Ek, Eks = (float(x) for x in E[-1])
-    summary: dict[str, Any] = {
-        "mu0": prm.cell.mu0,
-        "size_ratio": prm.material.size_ratio,
-        "h": h,
-        "t_end": float(t[-1]),
-        "t_end_s": float(t[-1] * h / u0),
-        "steady": res.steady,
-        "status": res.status,
-        "E_gp": Egp,
-        "E_k": Ek,
-        "E_k_species": Eks,
-        "Ri": float(richardson(Egp, Ek)),
-        "E_gp_fraction": Egp / (Egp + Ek),
-        "M": float(v["M"][1][-1]),
-        "mass_error": (mass1 - mass0) / mass0,
-        "n_cells": N,
-        "wall_time_s": res.wall_time,
-        "nfev": res.nfev,
-        "njev": res.njev,
-        "nlu": res.nlu,
-        "n_steps": res.n_steps,
-        "method": res.method,
-        "rtol": res.rtol,
-        "atol": res.atol,
-        "steady_tol": options["steady_tol"],
-        "t_max": options["t_max"],
-        "initial": options["initial"],
-        "outputs_per_decade": options["outputs_per_decade"],
-        "max_wall_time": options["max_wall_time"],
-        "stress_regularisation": options["stress_regularisation"],
-        "Pe": peclet(prm),
-        "Sc": schmidt(prm),
-        "Sc_tangent": schmidt(prm, "tangent"),
-        "Pe_sr": segregation_rheology_peclet(prm),
-        "Pe_sr_tangent": segregation_rheology_peclet(prm, "tangent"),
-        "Fr": froude(prm),
-        "Pi": stress_number(prm),
-        "phase_time": phase[0] if phase else None,
-        "ke_equilibrium_time": equilibrium_time(t[1:], (R[:, 2] - R[:, 3])[1:],
-                                                (R[:, 2] + R[:, 3])[1:]),
-        "gpe_equilibrium_time": equilibrium_time(t[1:], (R[:, 0] - R[:, 1])[1:],
-                                                 (np.abs(R[:, 0]) + np.abs(R[:, 1]))[1:]),
-        "budget_residual_gp": float(ds["budget_residual_gp"].values[-1]),
-        "budget_residual_k": float(ds["budget_residual_k"].values[-1]),
-        "budget_residual_ks": float(ds["budget_residual_ks"].values[-1]),
-        "wall_stress": float(fq_end.stress[-1] / prm.cell.p0),
-        "inertial_min": float(np.nanmin(fq_end.inertial[1:-1])),
-        "inertial_max": float(np.nanmax(fq_end.inertial[1:-1])),
-        "phi_min": float(phi.min()),
-        "phi_max": float(phi.max()),
-        "cell_peclet": model.cell_peclet(),
-    }
+    Egp, Ek, Eks = (float(en.energy[name][-1]) for name in ENERGIES)
+    # budget-derived fields, by name
+    budget_fields: dict[str, Any] = en.equilibrium_times(t)
+    budget_fields.update({name: float(r[-1]) for name, r in en.residual.items()})
+    return RunSummary(
+        mu0=prm.cell.mu0,
+        size_ratio=prm.material.size_ratio,
+        h=h,
+        t_end=float(t[-1]),
+        t_end_s=float(t[-1] * h / u0),
+        steady=res.steady,
+        status=res.status,
+        E_gp=Egp,
+        E_k=Ek,
+        E_k_species=Eks,
+        Ri=float(richardson(Egp, Ek)),
+        E_gp_fraction=Egp / (Egp + Ek),
+        M=M_end,
+        mass_error=(mass1 - mass0) / mass0,
+        wall_time_s=res.wall_time,
+        nfev=res.nfev,
+        njev=res.njev,
+        nlu=res.nlu,
+        n_steps=res.n_steps,
+        Pe=peclet(prm),
+        Sc=schmidt(prm),
+        Sc_tangent=schmidt(prm, "tangent"),
+        Pe_sr=segregation_rheology_peclet(prm),
+        Pe_sr_tangent=segregation_rheology_peclet(prm, "tangent"),
+        Fr=froude(prm),
+        Pi=stress_number(prm),
+        phase_time=phase[0] if phase else None,
+        **budget_fields,
+        wall_stress=float(fq_end.stress[-1] / prm.cell.p0),
+        inertial_min=float(np.nanmin(fq_end.inertial[1:-1])),
+        inertial_max=float(np.nanmax(fq_end.inertial[1:-1])),
+        phi_min=float(phi.min()),
+        phi_max=float(phi.max()),
+        cell_peclet=model.cell_peclet(),
+        options=options,
+    )
+
+
+def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Dataset:
+    """The run as a Dataset: fields, energetics, and the summary in the attributes."""
+    en = _Energetics(model, res)
+    fields_ = _field_variables(model, res)
+    # Build all variables first and the Dataset once (assigning one by one is slow).
+    ds = xr.Dataset(fields_ | _energetics_variables(model, en),
+                    coords=_coordinates(model, res.t))
+    summary = _summary(model, res, en, options, float(fields_["M"][1][-1])).to_dict()
     ds.attrs = {
         "title": "segen shear-cell run",
         "Conventions": "CF-1.8",
         "source": f"segen {__version__}",
         "segen_version": __version__,
         "history": f"{time.strftime('%Y-%m-%dT%H:%M:%S')} segen.simulate",
-        "parameters": prm.to_json(),
-        "initial_state": options["initial"],
+        "parameters": model.parameters.to_json(),
+        "initial_state": summary["initial"],
         "stress_regularisation": model.stress_regularisation,
         "solver": json.dumps({k: summary[k] for k in ("method", "rtol", "atol", "nfev", "njev",
                                                       "nlu", "n_steps", "status")}),
