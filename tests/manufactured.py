@@ -101,7 +101,9 @@ def flow_unsteady() -> Flow:
     bx = rho * Phi * (sp.diff(u, t) + sp.diff(k2, x))
     bz = rho * Phi * (sp.diff(w, t) + sp.diff(k2, z)) + rho * Phi * G
     Txz = sp.integrate(sp.expand(bx).subs(z, zs), (zs, 0, z)) + 0.5 * rho * 0.6 * G * H
-    Tzz = sp.integrate(sp.expand(bz - sp.diff(Txz, x)).subs(z, zs), (zs, 0, z)) - P0
+    # compressive everywhere: -p at the top, -(p + rho Phi g H) at the bottom
+    Tzz = (sp.integrate(sp.expand(bz - sp.diff(Txz, x)).subs(z, zs), (zs, 0, z))
+           - P0 - RHO * 0.6 * G * H)
     T = {"T_xx": sp.Integer(0), "T_xz": Txz, "T_zz": Tzz}
     return Flow(("x", "z"), phi, (u, sp.Integer(0), w), sp.Float(P0), Phi,
                 f=f, D=D0 + 0 * x, T=T, time=True)

@@ -188,6 +188,8 @@ BAD = [
      "D_sl: must be >= 0"),
     ("negative mu", lambda ds: ds.assign(mu=("z", -np.ones(ds.sizes["z"]))), "mu: must be >= 0"),
     ("stress incomplete", _stress_incomplete, "T_zz: missing"),
+    ("stress compression-positive", lambda ds: _stress_incomplete(ds).assign(
+        T_zz=("z", np.full(ds.sizes["z"], 300.0))), "T_zz: is tensile on average"),
     ("measured flux incomplete", _q_incomplete, "q_s_x: missing"),
     ("3-D without v", _three_d_without_v, "v: missing"),
     ("y without x", _y_without_x, "y: given without x"),

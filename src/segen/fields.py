@@ -417,6 +417,11 @@ def validate(ds: xr.Dataset) -> FieldData:
         if missing:
             raise _fail(missing[0], f"missing: with stress components given, "
                         f"{', '.join(need)} are needed")
+        if float(np.mean(fields["T_zz"])) > 0.0:
+            # a cohesionless granular material carries compression: T_zz ~ -p < 0
+            raise _fail("T_zz", "is tensile on average; the schema's stress is the Cauchy "
+                        "stress, tension positive (T_zz = -p at rest): flip the sign of a "
+                        "compression-positive stress")
     # measured fluxes: all components or none
     qnames = [n for n in fields if n.startswith("q_s_")]
     if qnames:
