@@ -180,6 +180,9 @@ BAD = [
     ("no solids fraction", _attr("solids_fraction", None), "solids_fraction: missing"),
     ("solids fraction 1.5", _attr("solids_fraction", 1.5),
      "attribute solids_fraction: must lie in (0, 1]"),
+    ("solids fraction field negative", lambda ds: ds.assign(
+        solids_fraction=("z", np.linspace(-0.1, 0.6, ds.sizes["z"]))),
+     "solids_fraction: must lie in [0, 1]"),
     ("extra dimension", _extra_dim, "phi_s: has dimension(s) bin"),
     ("d_l below d_s", _attr("d_l", 5e-4), "attribute d_l: must be >= d_s"),
     ("only d_s", _attr("d_l", None), "attribute d_l: missing"),
@@ -193,7 +196,8 @@ BAD = [
     ("measured flux incomplete", _q_incomplete, "q_s_x: missing"),
     ("3-D without v", _three_d_without_v, "v: missing"),
     ("y without x", _y_without_x, "y: given without x"),
-    ("periodic names absent axis", _attr("periodic", "x"), "attribute periodic: names 'x'"),
+    ("periodic along z", _attr("periodic", "z"),
+     "attribute periodic: 'z' is not a horizontal direction"),
     ("periodic non-uniform", _periodic_nonuniform, "x: a periodic direction must be uniformly"),
     ("two times", _two_times, "time: needs 1 time"),
     ("bad cell bounds", _bad_bounds, "z_bounds: cells must be contiguous"),
@@ -207,6 +211,17 @@ def test_bad_input_gives_one_line_and_status_2(what, make, message, tmp_path, ca
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert message in err, err
+
+
+def test_periodic_directions_of_a_profile_are_accepted(tmp_path, capsys):
+    """A profile averaged over a periodic box may say so: "x y" has no boundary here."""
+    ds = profile()
+    ds.attrs["periodic"] = "x y"
+    f = write(ds, tmp_path / "f.nc")
+    assert main(["budget", str(f), "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert main(["budget", str(write(profile(), tmp_path / "g.nc")), "--json"]) == 0
+    assert a == json.loads(capsys.readouterr().out)
 
 
 def test_not_a_netcdf_file(tmp_path, capsys):

@@ -189,8 +189,12 @@ def _constitutive(fd: FieldData, ops: _Ops, Dt: dict[str, dict[str, FloatArray]]
     gd = 2.0 * norm  # gammadot = 2 |D|: |du/dz| in simple shear
     dbar = mean_diameter(phi, m.d_large, m.size_ratio)
     if need_closure and np.min(p) <= 0.0:
+        k = np.unravel_index(np.argmin(p), p.shape)
+        zk = fd.coords["z"] if not ops.grid.finite_volume else ops.grid.z_faces
+        assert zk is not None
         raise InputError(f"p: must be > 0 where mu, f_sl or D_sl are computed from the "
-                         f"closures (minimum {np.min(p):.6g} Pa)")
+                         f"closures (minimum {np.min(p):.6g} Pa at z = {zk[k[-1]]:.6g} m); "
+                         "give them as fields, or leave the grains-free region out")
     if given_stress:
         zeros = np.zeros(phi.shape)
         T = {i: {j: zeros for j in XYZ} for i in XYZ}

@@ -60,7 +60,7 @@ SCHEMA: dict[str, Spec] = {
     "v": Spec("m s-1", "mixture velocity along y"),
     "w": Spec("m s-1", "mixture velocity along z (up)"),
     "p": Spec("Pa", "pressure", "nonneg"),
-    "solids_fraction": Spec("1", "solids volume fraction", "fraction"),
+    "solids_fraction": Spec("1", "solids volume fraction", "unit_interval"),
     "mu": Spec("1", "bulk friction coefficient", "nonneg"),
     **{f"T_{ij}": Spec("Pa", f"stress component T_{ij}")
        for ij in ("xx", "yy", "zz", "xy", "xz", "yz")},
@@ -362,11 +362,11 @@ def validate(ds: xr.Dataset) -> FieldData:
             raise _fail("attribute periodic", f"{d!r} is not a horizontal direction (x, y)")
         c = coords[d]
         if c is None:
-            raise _fail("attribute periodic", f"names {d!r}, which the fields do not have")
+            continue  # averaged over (a profile of a periodic box): no boundary there
         dx = np.diff(c)
         if not np.allclose(dx, dx[0], rtol=1e-9, atol=0.0):
             raise _fail(d, "a periodic direction must be uniformly spaced")
-    periodic = frozenset(names)
+    periodic = frozenset(d for d in names if coords[d] is not None)
     if zb is not None:
         for d in ("x", "y"):
             if coords[d] is not None and d not in periodic:
