@@ -307,3 +307,15 @@ def test_finite_volume_2d_with_closed_walls():
         assert M.orders(errs[k])[-1] > 1.9, (k, errs[k])
     for k in ("Psi_gps", "Psi_gpd"):
         assert 0.9 < M.orders(errs[k])[-1] < 1.1, (k, errs[k])
+
+
+def test_segen_budget_is_callable_whatever_was_imported():
+    """``segen.budget`` may be bound to the module (once imported) or to the function
+    (the package's lazy export): both calls give the same terms."""
+    import segen
+    import segen.budget as module
+
+    ds = M.dataset(M.flow_2d(), 16)
+    a, b = module(ds, "s"), module.budget(ds, "s")
+    assert float(a.Psi_mu) == float(b.Psi_mu)
+    assert float(segen.budget(ds).Psi_mu) == float(b.Psi_mu)
