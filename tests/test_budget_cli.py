@@ -259,3 +259,24 @@ def test_example_runs_and_draws_its_figure(tmp_path):
     t = xr.open_dataset(tmp_path / "terms.nc", engine="h5netcdf").load()
     # the roll lifts the small grains where they are abundant: Psi_c > 0 for them
     assert float(t.Psi_c.sel(species="s")) > 0 > float(t.Psi_c.sel(species="l"))
+
+
+def test_netcdf3_files_and_datetime_times(tmp_path):
+    from segen.budget import budget
+
+    ds = profile()
+    ds.to_netcdf(tmp_path / "p3.nc", engine="scipy")  # netCDF-3 classic
+    assert float(budget(tmp_path / "p3.nc").Psi_mu) == float(budget(ds).Psi_mu)
+    stamps = np.array(["2026-01-01T00:00:00", "2026-01-01T00:00:01",
+                       "2026-01-01T00:00:03"], dtype="datetime64[ns]")
+    series = xr.concat([ds.assign(u=ds.u * (1 + 0.1 * k)) for k in range(3)], dim="time")
+    series = series.assign_coords(time=("time", stamps))
+    series["phi_s"], series["p"], series["w"] = ds.phi_s, ds.p, ds.w
+    series.attrs = ds.attrs
+    write(series, tmp_path / "t.nc")
+    r = budget(tmp_path / "t.nc")
+    assert np.array_equal(r.time.values, [0.0, 1.0, 3.0])
+    # E_k grows with the speed: its data rate is positive, second-order differences
+    E = r.E_k.values
+    assert r.dE_k_dt.values[1] == pytest.approx(
+        (E[2] - E[1]) / 2 * 1 / 3 + (E[1] - E[0]) * 2 / 3, rel=1e-12)
