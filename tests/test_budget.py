@@ -319,3 +319,13 @@ def test_segen_budget_is_callable_whatever_was_imported():
     a, b = module(ds, "s"), module.budget(ds, "s")
     assert float(a.Psi_mu) == float(b.Psi_mu)
     assert float(segen.budget(ds).Psi_mu) == float(b.Psi_mu)
+
+
+def test_time_chunks_give_the_same_result(unsteady, monkeypatch):
+    import segen.budget as module
+
+    ds = M.dataset(unsteady, 16, times=0.037 + np.arange(5) * 1e-3)
+    whole = budget(ds, "both")
+    monkeypatch.setattr(module, "CHUNK_POINTS", 2 * 16 * 17)  # two times per chunk
+    chunked = budget(ds, "both")
+    xr.testing.assert_identical(whole, chunked)

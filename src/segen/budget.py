@@ -61,6 +61,8 @@ ENERGIES = ("E_gp", "E_k")
 VOLUME_TERMS = ("Psi_c", "Psi_gps", "Psi_gpd", "Psi_ks", "Psi_kd", "Psi_mu")
 #: The species a budget can be evaluated for; ``"both"`` gives all three.
 SPECIES = ("s", "l", "mixture")
+#: Grid points evaluated at once (times are taken in chunks of about this size).
+CHUNK_POINTS = 2_000_000
 #: How the species flux enters: ``F_nu = -sign f Phi phi_s phi_l e_z``.
 _SEGREGATION_SIGN = {"s": 1.0, "l": -1.0, "mixture": 0.0}
 
@@ -385,8 +387,17 @@ def budget(source: xr.Dataset | str | os.PathLike[str], species: str = "s") -> x
         ds = from_run(ds)
     fd = validate(ds)
     grid = FieldGrid(fd.coords, fd.periodic, fd.z_bounds)
-    P = _points(fd, grid)
-    results = [_species_terms(fd, grid, P, nu) for nu in names]
+    # a few times at once: the intermediate tensors of a long 3-D series would not fit
+    nt = fd.shape[0]
+    step = max(1, int(CHUNK_POINTS // max(1, int(np.prod(fd.shape[1:])))))
+    parts = []
+    for start in range(0, nt, step):
+        part = fd.times(slice(start, min(nt, start + step)))
+        P = _points(part, grid)
+        parts.append([_species_terms(part, grid, P, nu) for nu in names])
+    results = [({k: np.concatenate([p[i][0][k] for p in parts]) for k in parts[0][i][0]},
+                {k: np.concatenate([p[i][1][k] for p in parts]) for k in parts[0][i][1]})
+               for i in range(len(names))]
     return _dataset(fd, grid, names, results)
 
 

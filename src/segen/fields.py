@@ -19,7 +19,6 @@ No physics here.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -158,6 +157,13 @@ class FieldData:
     def finite_volume(self) -> bool:
         """Whether the data are cell averages (``z_bounds`` given)."""
         return self.z_bounds is not None
+
+    def times(self, index: slice) -> FieldData:
+        """The same fields at the times ``index`` (a view, for evaluating in chunks)."""
+        return dataclasses.replace(
+            self, time=None if self.time is None else self.time[index],
+            fields={k: v[index] for k, v in self.fields.items()},
+            walls={k: (lo[index], hi[index]) for k, (lo, hi) in self.walls.items()})
 
 
 # --- reading ------------------------------------------------------------------------
@@ -551,8 +557,3 @@ def from_run(ds: xr.Dataset) -> xr.Dataset:
         out.attrs["periodic"] = " ".join(horizontal)
     return out
 
-
-def describe_source(ds: xr.Dataset) -> dict[str, Any]:
-    """A few attributes of the input worth carrying into the output."""
-    keep = {k: ds.attrs[k] for k in ("title", "source", "history") if k in ds.attrs}
-    return json.loads(json.dumps(keep, default=str))
