@@ -292,6 +292,8 @@ def _species_terms(fd: FieldData, grid: FieldGrid, P: _Points, nu: str
     grad_k = ops.grad(k_cells)
     k_pts = ops.at_points(k_cells)
     Fz = -_SEGREGATION_SIGN[nu] * P.f * P.Phi * P.phi * (1.0 - P.phi)
+    # q = Phi_nu u + F - Phi D grad phi_nu: the diffusion is of the concentration within
+    # the solids (the paper's D grad Phi_nu when Phi is constant), so that s + l = mixture
     flux = {d: Phi_nu * P.vel[d] - P.Phi * P.D * grad_phi[d] for d in XYZ}
     flux["z"] = flux["z"] + Fz
     if fv:
