@@ -161,6 +161,26 @@ def _zero_pressure(ds):
     return _set("p", np.zeros(ds.sizes["z"]))(ds)
 
 
+def _cells(ds):
+    """The profile's values as cell averages of equal cells on [0, 0.02] m."""
+    n = ds.sizes["z"]
+    faces = np.linspace(0.0, 0.02, n + 1)
+    ds = ds.assign_coords(z=("z", 0.5 * (faces[1:] + faces[:-1]), {"units": "m"}))
+    return ds.assign(z_bounds=(("z", "nv"), np.stack([faces[:-1], faces[1:]], axis=1)))
+
+
+def _cells_walled_x(ds):
+    return _cells(_two_d(ds))
+
+
+def _wall_without_bounds(ds):
+    return ds.assign(u_zmin=((), 0.0), u_zmax=((), 0.3))
+
+
+def _one_wall(ds):
+    return _cells(ds).assign(u_zmin=((), 0.0))
+
+
 #: (what is wrong, how to make it, text the one-line message must contain)
 BAD = [
     ("no z coordinate", _drop_coord_z, "z: missing"),
@@ -201,6 +221,11 @@ BAD = [
     ("periodic non-uniform", _periodic_nonuniform, "x: a periodic direction must be uniformly"),
     ("two times", _two_times, "time: needs 1 time"),
     ("bad cell bounds", _bad_bounds, "z_bounds: cells must be contiguous"),
+    ("cells with a walled x", _cells_walled_x, "x: finite-volume data (z_bounds) need "
+     "periodic"),
+    ("wall values of point data", _wall_without_bounds,
+     "u_zmin: wall values need finite-volume data"),
+    ("one wall value", _one_wall, "u_zmax: given u_zmin without u_zmax"),
 ]
 
 
@@ -222,6 +247,12 @@ def test_periodic_directions_of_a_profile_are_accepted(tmp_path, capsys):
     a = json.loads(capsys.readouterr().out)
     assert main(["budget", str(write(profile(), tmp_path / "g.nc")), "--json"]) == 0
     assert a == json.loads(capsys.readouterr().out)
+
+
+def test_cells_are_accepted(tmp_path, capsys):
+    """The valid finite-volume variant of the profile runs (the catalogue's base)."""
+    assert main(["budget", str(write(_cells(profile()), tmp_path / "c.nc"))]) == 0
+    assert "finite volumes" in capsys.readouterr().out
 
 
 def test_not_a_netcdf_file(tmp_path, capsys):
