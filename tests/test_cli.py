@@ -107,3 +107,56 @@ def test_info_prints_the_regularisation_table():
 def test_human_summary(tmp_path):
     r = segen("run", "--cells", "20", "--size-ratio", "1.25", "--t-max", "1")
     assert r.returncode == 0 and "Ri" in r.stdout and "status" in r.stdout
+
+
+def test_an_internal_value_error_is_a_failure_not_bad_input(monkeypatch, capsys):
+    # e.g. a root find that cannot bracket its root: the input was fine, the computation
+    # failed, so exit 1 with what to try -- not 2 ("bad input").
+    from segen import simulation
+
+    def no_bracket(*a, **k):
+        raise ValueError("f(a) and f(b) must have different signs")
+
+    monkeypatch.setattr(simulation, "simulate", no_bracket)
+    assert main(["run", "--cells", "10"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "different signs" in err[0] and "try" in err[0]
+    assert "bad input" not in err[0] and "error:" not in err[0]
+
+
+def test_input_error_from_deep_inside_is_bad_input(monkeypatch, capsys):
+    from segen import simulation
+    from segen.errors import InputError
+
+    def refuse(*a, **k):
+        raise InputError("initial profile must be finite and within [0, 1]")
+
+    monkeypatch.setattr(simulation, "simulate", refuse)
+    assert main(["run", "--cells", "10"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["segen: error: initial profile must be finite and within [0, 1]"]
+
+
+def test_failed_study_run_exits_1_after_writing_the_others(tmp_path, monkeypatch, capsys):
+    from segen import simulation
+    from segen.solver import SolverError
+
+    study = tmp_path / "s.toml"
+    study.write_text("[study]\ncells = 12\n[study.run]\nrtol = 1e-6\nsteady_tol = 1e-6\n"
+                     "[[grid]]\nmu0 = 0.8\nsize_ratio = [1.25, 1.5, 2.0, 2.5]\n")
+    real = simulation.simulate
+
+    def flaky(prm, **kw):
+        if prm.material.size_ratio == 2.0:
+            raise SolverError("BDF failed at t = 3 (step size too small); try Radau", 3.0, "x")
+        return real(prm, **kw)
+
+    monkeypatch.setattr(simulation, "simulate", flaky)
+    out = tmp_path / "out"
+    assert main(["sweep", str(study), "-o", str(out), "--jobs", "1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "1 run(s) failed" in err[0] and "size_ratio=2_N=12" in err[0]
+    assert "rerun retries" in err[0]
+    assert len(list((out / "runs").glob("*.nc"))) == 3
+    report = (out / "report.md").read_text()
+    assert "| 0.8 | 2.5 |" in report and "**Not included**: 1 run(s) failed" in report

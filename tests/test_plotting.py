@@ -21,10 +21,10 @@ from matplotlib.figure import Figure
 from matplotlib.image import imread
 
 from segen import plotting
+from segen.fits import fit_power_law
 from segen.io import parameters_of, summary_of
 from segen.parameters import paper_parameters
 from segen.simulation import ResolutionWarning, simulate
-from segen.study import fit_power_law
 
 
 @pytest.fixture(scope="module")
@@ -157,10 +157,10 @@ def test_scaling_figure_tangent_and_real_rows(runs: list[xr.Dataset]) -> None:
 
 
 def test_resolution_figure() -> None:
-    rows = _rows()
-    checks = [dict(r, n_cells=100, Ri=r["Ri"] * (1 + 1e-4 * k), M=r["M"] + 3e-4 * (k % 2))
-              for k, r in enumerate(rows[:-1])]  # the last run has no check: left out
-    fig = plotting.resolution_figure(rows, checks)
+    pairs = [{"run": f"{r['mu0']:g}/{r['size_ratio']:g}", "n_cells": 50, "n_check": 100,
+              "dRi_rel": 1e-4 * k, "dM": 3e-4 * (k % 2)} for k, r in enumerate(_rows())]
+    checks = pairs
+    fig = plotting.resolution_figure(pairs, threshold=2e-4, run_label="mu0 / R")
     ax_ri, ax_m = fig.axes
     assert ax_ri.get_ylabel() and _labelled(ax_m)
     assert ax_ri.get_yscale() == ax_m.get_yscale() == "log"
@@ -170,6 +170,8 @@ def test_resolution_figure() -> None:
         assert _arr(threshold.get_ydata())[0] == pytest.approx(2e-4)
     np.testing.assert_allclose(_offsets(ax_ri)[1:, 1],
                                1e-4 * np.arange(1, len(checks)), rtol=1e-9)
+    assert [t.get_text() for t in ax_m.get_xticklabels()] == [p["run"] for p in pairs]
+    assert ax_m.get_xlabel() == "run (mu0 / R)"
     assert "50" in fig.get_suptitle() and "100" in fig.get_suptitle()
 
 

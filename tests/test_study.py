@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from segen.study import SUMMARY_COLUMNS, fit_power_law, load_study, paper_study_path, run_study
+from segen.errors import InputError
+from segen.fits import fit_power_law
+from segen.report import exact_check, resolution_check, write_report
+from segen.study import SUMMARY_COLUMNS, load_study, paper_study_path, run_study
 
 MINI = """
 [study]
@@ -34,7 +37,9 @@ def test_mini_study_end_to_end(tmp_path):
     study = load_study(f)
     assert len(study.runs) == 2 and len(study.check_runs) == 2
     out = tmp_path / "out"
-    run_study(study, out, jobs=2)
+    result = run_study(study, out, jobs=2)
+    assert not result.failed and not (out / "report.md").exists()  # the study writes no report
+    write_report(result)
     assert len(list((out / "runs").glob("*.nc"))) == 4
     with open(out / "summary.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -42,6 +47,9 @@ def test_mini_study_end_to_end(tmp_path):
     assert {float(r["mu0"]) for r in rows} == {0.5, 0.8}
     report = (out / "report.md").read_text()
     assert "Resolution" in report and "Exact steady state" in report
+    # the sign statements of Fig. 2 (mu0 = 0.8) are measured on the run shown
+    assert "Psi_gps (solid, x 1e5) is negative at every output after the start;" in report
+    assert "changing sign once, in 1 of 1 runs" in report
     assert (out / "report.html").read_text().count("<img") >= 3
     pngs = sorted((out / "figures").glob("*.png"))
     assert {p.stem for p in pngs} >= {"fig1_space_time", "fig2_energetics", "fig3_scaling"}
@@ -63,7 +71,7 @@ def test_changed_options_are_recomputed_and_failures_reported(tmp_path, monkeypa
     f = tmp_path / "s.toml"
     f.write_text(MINI.replace("check_cells = 48\n", ""))
     out = tmp_path / "out"
-    run_study(load_study(f), out, jobs=1)
+    assert not run_study(load_study(f), out, jobs=1).failed
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.nc")}
     # another tolerance: the finished files do not answer the new question
     f.write_text(MINI.replace("check_cells = 48\n", "").replace("rtol = 1e-6", "rtol = 1e-7"))
@@ -75,8 +83,11 @@ def test_changed_options_are_recomputed_and_failures_reported(tmp_path, monkeypa
         return real(prm, **kw)
 
     monkeypatch.setattr(simulation, "simulate", flaky)
+    result = run_study(load_study(f), out, jobs=1)
+    assert [r["slug"] for r in result.failed] == ["mu0=0.8_size_ratio=2.5_N=24"]
+    assert "SolverError" in result.failed[0]["error"]
     with pytest.raises(StudyError, match="1 run"):
-        run_study(load_study(f), out, jobs=1)
+        result.raise_for_failures()
     after = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.nc")}
     done = [n for n in after if n.startswith("mu0=0.5")]
     assert done and after[done[0]] != stamps[done[0]]  # recomputed with the new rtol
@@ -141,7 +152,7 @@ def test_power_law_fit_recovers_exponent_and_ci():
     assert f.prefactor_ci[0] < 2.0 < f.prefactor_ci[1]
     exact = fit_power_law(x, 3 * x**0.25)
     assert exact.exponent == pytest.approx(0.25, abs=1e-12) and exact.r_squared == 1.0
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         fit_power_law([1, 2], [1, 2])
 
 
@@ -165,9 +176,74 @@ def test_paper_study_file_has_the_18_runs():
     ("[study.run]\nfoo = 1\n[[grid]]\nmu0 = 0.8\n", "foo"),
     ("[study.run]\nrtol = 'x'\n[[grid]]\nmu0 = 0.8\n", "rtol"),
     ("[base]\ncell = 5\n[[grid]]\nmu0 = 0.8\n", "cell"),
+    ("[study]\ncheck_cells = 'x'\n[[grid]]\nmu0 = 0.8\n", "check_cells"),
+    ("grid = [1, 2]\n", "grid"),
+    ("[[grid]]\nmu0 = [0.8, 0.8000001]\n", "6 significant"),
 ])
 def test_bad_study_files(tmp_path, text, word):
     f = tmp_path / "bad.toml"
     f.write_text(text)
-    with pytest.raises(ValueError, match=word):
+    with pytest.raises(InputError, match=word):
         load_study(f)
+
+
+PHI_SWEEP = """
+[study]
+name = "phi"
+cells = 12
+check_cells = 24
+[study.run]
+rtol = 1e-6
+steady_tol = 1e-6
+[[grid]]
+mu0 = 0.8
+size_ratio = 1.5
+phi_mean = [0.3, 0.6]
+"""
+
+
+def test_sweep_of_phi_mean_pairs_each_run_with_its_own_check(tmp_path):
+    # Both runs have the same (mu0, R): only their identity tells them apart.
+    f = tmp_path / "phi.toml"
+    f.write_text(PHI_SWEEP)
+    study = load_study(f)
+    assert len({s.run_id for s in study.runs}) == 2
+    assert [s.run_id for s in study.runs] == [s.run_id for s in study.check_runs]
+    result = run_study(study, tmp_path / "out", jobs=1)
+    assert not result.failed
+    rows = {r["run"]: r for r in result.rows}
+    checks = {r["run"]: r for r in result.check_rows}
+    assert set(rows) == set(checks) == {"0.8/1.5/0.3", "0.8/1.5/0.6"}
+    # E_gp differs by ~0.15 between the two mean concentrations, by ~1e-4 on doubling
+    # the cells: a pair across concentrations would show the former.
+    spread = abs(rows["0.8/1.5/0.3"]["E_gp"] - rows["0.8/1.5/0.6"]["E_gp"])
+    assert spread > 0.1
+    res = resolution_check(result.rows, result.check_rows[::-1])
+    assert sorted(x["run"] for x in res) == sorted(rows)
+    for x in res:
+        assert x["dE_gp"] == abs(checks[x["run"]]["E_gp"] - rows[x["run"]]["E_gp"])
+        assert x["dE_gp"] < 1e-2 * spread
+    # each run against the exact steady state of its own parameters (segen.steady)
+    exact = exact_check(study.runs[::-1], result.rows)
+    assert len(exact) == 2 and max(abs(x["dE_gp"]) for x in exact) < 1e-2 * spread
+    report = write_report(result)
+    assert {stem for stem, _ in report["figures"]} >= {"figures/resolution"}
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "Resolution** (12 -> 24 cells)" in text
+
+
+def test_sign_statements_follow_the_data():
+    import xarray as xr
+
+    from segen.report import _signs
+
+    def run(gps, gpd):
+        return xr.Dataset({"Psi_gps": ("time", np.asarray(gps, float)),
+                           "Psi_gpd": ("time", np.asarray(gpd, float))})
+
+    two_phase = _signs(run([0, -1, -2, -1], [0, 1, -1, -2]))
+    assert two_phase["gps_negative"] and two_phase["gpd_positive_then_negative"]
+    assert not _signs(run([0, -1, 2e-9, -1], [0, 1, -1, -2]))["gps_negative"]
+    assert _signs(run([0, -1, 2e-9, -1], [0, 1, -1, -2]))["gps_max"] == 2e-9
+    assert not _signs(run([0, -1, -1, -1], [0, 1, -1, 1]))["gpd_positive_then_negative"]
+    assert not _signs(run([0, -1, -1, -1], [0, -1, 1, -1]))["gpd_positive_then_negative"]

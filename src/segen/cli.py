@@ -5,8 +5,11 @@
 ``segen sweep``  any study described by a TOML file
 ``segen info``   the parameter table and the regularisation choices
 
-Every bad input and every solver failure ends in one line on stderr and a non-zero
-exit status (2 for bad input, 1 for a failed computation), never a traceback.
+Errors by kind: bad input (:class:`segen.errors.InputError`: a value out of range, a
+malformed file, an unknown option) ends in one line on stderr and exit status 2; any
+other failure of a computation (a solver failure, a failed root find, a run of a study
+that failed) in one line saying what to try and exit status 1; never a traceback
+(set ``SEGEN_TRACEBACK=1`` to see one).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tomllib
 import warnings
@@ -24,6 +28,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from . import __version__
+from .errors import InputError
 from .parameters import REGULARISATIONS, Parameters, describe, paper_parameters
 
 __all__ = ["main", "run_config"]
@@ -31,13 +36,9 @@ __all__ = ["main", "run_config"]
 RUN_KEYS = ("cells", "initial", "method", "rtol", "atol", "steady_tol", "t_max", "max_wall_time")
 
 
-class UsageError(Exception):
-    """Bad input from the user (exit status 2)."""
-
-
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{message} (see '{self.prog} --help')")
+        raise InputError(f"{message} (see '{self.prog} --help')")
 
 
 def _positive_int(text: str) -> int:
@@ -112,9 +113,9 @@ def _read_toml(path: Path) -> dict[str, Any]:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
-        raise UsageError(f"config file {str(path)!r} not found") from None
+        raise InputError(f"config file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+        raise InputError(f"config file {str(path)!r} is not valid TOML: {e}") from None
 
 
 def run_config(
@@ -128,15 +129,15 @@ def run_config(
     """
     unknown = set(config) - {"material", "rheology", "closures", "cell", "run"}
     if unknown:
-        raise UsageError(f"unknown config table(s): {', '.join(sorted(unknown))}")
+        raise InputError(f"unknown config table(s): {', '.join(sorted(unknown))}")
     for g in ("material", "rheology", "closures", "cell", "run"):
         if not isinstance(config.get(g, {}), dict):
-            raise UsageError(f"config: [{g}] must be a table")
+            raise InputError(f"config: [{g}] must be a table")
     groups = {g: dict(config.get(g, {})) for g in ("material", "rheology", "closures", "cell")}
     run = dict(config.get("run", {}))
     bad = set(run) - set(RUN_KEYS)
     if bad:
-        raise UsageError(f"unknown [run] key(s): {', '.join(sorted(bad))}")
+        raise InputError(f"unknown [run] key(s): {', '.join(sorted(bad))}")
     flag_to_field = {
         "mu0": ("cell", "mu0"), "size_ratio": ("material", "size_ratio"),
         "phi_mean": ("cell", "phi_mean"), "pressure": ("cell", "pressure"),
@@ -165,14 +166,14 @@ def _initial(spec: Any, n_cells: int) -> Any:
         return spec or "graded"
     path = Path(str(spec))
     if not path.exists():
-        raise UsageError(f"--initial {spec!r} is neither graded, mixed, inverse nor a file")
+        raise InputError(f"--initial {spec!r} is neither graded, mixed, inverse nor a file")
     try:
         arr = np.load(path) if path.suffix == ".npy" else np.loadtxt(path)
     except (OSError, ValueError) as e:
-        raise UsageError(f"cannot read initial profile {str(path)!r}: {e}") from None
+        raise InputError(f"cannot read initial profile {str(path)!r}: {e}") from None
     arr = np.asarray(arr, dtype=float).ravel()
     if arr.size != n_cells:
-        raise UsageError(f"initial profile has {arr.size} values, but --cells is {n_cells}")
+        raise InputError(f"initial profile has {arr.size} values, but --cells is {n_cells}")
     return arr
 
 
@@ -243,7 +244,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     for name, sym, val, units, long in describe(prm):
         print(f"  {name:<32} {sym:<8} {val!s:<22} {units:<7} {long}")
     print(f"  {'depth h (derived)':<32} {'h':<8} {prm.depth:<22.6g} {'m':<7}")
-    print("\nRegularisation of mu(I) (MODEL.md section 3)")
+    print("\nRegularisation of mu(I) (docs/model.md section 5)")
     print(f"  {'choice':<12} {'I1':>12} {'A':>12} {'value jump':>12} {'slope jump':>12}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -258,24 +259,34 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
+    from .report import write_report
     from .study import load_study, paper_study_path, run_study
 
     path = paper_study_path() if paper else args.study
     study = load_study(path)
     out = args.output or Path(study.output or "results")
-    overrides = {"cells": getattr(args, "cells", None)}
-    result = run_study(study, out, jobs=args.jobs, dask=args.dask, **overrides)
-    print(f"{study.name}: {len(result.get('rows', []))} runs "
-          f"(+{len(result.get('check_rows', []))} resolution checks) in "
-          f"{result['elapsed_s']:.1f} s; report: {result['report']}")
+    result = run_study(study, out, jobs=args.jobs, dask=args.dask,
+                       cells=getattr(args, "cells", None))
+    report = write_report(result)["report"] if result.rows else None
+    print(f"{study.name}: {len(result.rows)} runs (+{len(result.check_rows)} resolution "
+          f"checks) in {result.elapsed_s:.1f} s; report: {report or 'none (no finished run)'}")
+    result.raise_for_failures()
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``segen`` console script."""
-    from .solver import SolverError
-    from .study import StudyError
+    """Entry point of the ``segen`` console script.
 
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 done, 1 a computation failed, 2 bad input, 130 interrupted.
+    """
     parser = _build_parser()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=FutureWarning)
@@ -290,24 +301,34 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.command == "info":
                 return _cmd_info(args)
             return _cmd_study(args, paper=args.command == "paper")
-        except UsageError as e:
+        except InputError as e:
             print(f"segen: error: {e}", file=sys.stderr)
             return 2
-        except ValueError as e:
-            print(f"segen: error: {e}", file=sys.stderr)
-            return 2
-        except SolverError as e:
-            print(f"segen: solver failed: {e}", file=sys.stderr)
-            return 1
-        except StudyError as e:
-            print(f"segen: {e}", file=sys.stderr)
-            return 1
         except KeyboardInterrupt:
             print("segen: interrupted", file=sys.stderr)
             return 130
-        except OSError as e:
-            print(f"segen: error: {e}", file=sys.stderr)
+        except Exception as e:  # a failure of the computation, not of the input
+            if os.environ.get("SEGEN_TRACEBACK"):
+                raise
+            print(f"segen: {_failure_text(e)}", file=sys.stderr)
             return 1
+
+
+def _failure_text(e: Exception) -> str:
+    """One line for a failed computation: what failed, and what to try."""
+    from .solver import SolverError
+    from .study import StudyError
+
+    if isinstance(e, SolverError):  # its message already says what to try
+        return f"solver failed: {e}"
+    if isinstance(e, StudyError):
+        return str(e)
+    if isinstance(e, OSError):
+        return f"error: {e} (check the path and its permissions)"
+    msg = str(e).splitlines()[0] if str(e) else ""
+    return (f"the computation failed ({type(e).__name__}: {msg}); try a smaller --rtol, "
+            "another --method or more --cells; if it persists, rerun with SEGEN_TRACEBACK=1 "
+            "and report the traceback")
 
 
 def _one_line_warning(message: Any, category: Any, filename: str, lineno: int,

@@ -38,6 +38,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import trapezoid
 
+from .errors import InputError
+
 __all__ = ["FlowFields", "stress_tensor", "budget_terms", "rates_from_equations"]
 
 FloatArray = NDArray[np.float64]
@@ -88,27 +90,27 @@ class FlowFields:
     def __post_init__(self) -> None:
         nd = len(self.coords)
         if nd not in (2, 3):
-            raise ValueError(f"coords must give 2 or 3 axes (z last), got {nd}")
+            raise InputError(f"coords must give 2 or 3 axes (z last), got {nd}")
         shape = tuple(np.size(c) for c in self.coords)
         if min(shape) < 3:
-            raise ValueError(f"every axis needs at least 3 points, got shape {shape}")
+            raise InputError(f"every axis needs at least 3 points, got shape {shape}")
         for c in self.coords:
             if not np.all(np.diff(np.asarray(c, dtype=float)) > 0):
-                raise ValueError("coordinates must be strictly increasing")
+                raise InputError("coordinates must be strictly increasing")
         if len(self.velocity) != nd:
-            raise ValueError(f"velocity needs {nd} components, got {len(self.velocity)}")
+            raise InputError(f"velocity needs {nd} components, got {len(self.velocity)}")
         for name in ("phi", "pressure", "friction", "segregation_velocity", "diffusivity"):
             if np.shape(getattr(self, name)) != shape:
-                raise ValueError(f"{name} has shape {np.shape(getattr(self, name))}, "
+                raise InputError(f"{name} has shape {np.shape(getattr(self, name))}, "
                                  f"expected {shape}")
         for k, v in enumerate(self.velocity):
             if np.shape(v) != shape:
-                raise ValueError(f"velocity component {k} has shape {np.shape(v)}, "
+                raise InputError(f"velocity component {k} has shape {np.shape(v)}, "
                                  f"expected {shape}")
         if self.species not in ("small", "large"):
-            raise ValueError(f"species {self.species!r} is not 'small' or 'large'")
+            raise InputError(f"species {self.species!r} is not 'small' or 'large'")
         if not (0 < self.solids_fraction <= 1 and self.grain_density > 0 and self.gravity > 0):
-            raise ValueError("solids_fraction in (0, 1], grain_density > 0 and gravity > 0")
+            raise InputError("solids_fraction in (0, 1], grain_density > 0 and gravity > 0")
 
     @property
     def shape(self) -> tuple[int, ...]:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import InputError
+
 __all__ = ["Grid"]
 
 FloatArray = NDArray[np.float64]
@@ -36,9 +38,9 @@ class Grid:
 
     def __post_init__(self) -> None:
         if int(self.n_cells) != self.n_cells or self.n_cells < 2:
-            raise ValueError(f"n_cells = {self.n_cells!r} must be an integer >= 2")
+            raise InputError(f"n_cells = {self.n_cells!r} must be an integer >= 2")
         if not (np.isfinite(self.length) and self.length > 0):
-            raise ValueError(f"length = {self.length!r} must be positive and finite")
+            raise InputError(f"length = {self.length!r} must be positive and finite")
 
     @property
     def dz(self) -> float:

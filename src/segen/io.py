@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from .errors import InputError
 from .parameters import Parameters
 
 __all__ = ["save", "load", "parameters_of", "summary_of", "atomic_write_text"]
@@ -40,7 +41,21 @@ def _clean_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
 
 
 def save(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
-    """Write a run to netCDF (h5netcdf engine) atomically; returns the path."""
+    """Write a run to netCDF (h5netcdf engine) atomically.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A run of :func:`segen.simulation.simulate`.
+    path : str or path-like
+        Target file; its folder is created. A temporary file in that folder is
+        renamed into place, so an interrupted write leaves no truncated file.
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     out = ds.copy()
@@ -59,7 +74,19 @@ def save(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
 
 
 def load(path: str | os.PathLike[str]) -> xr.Dataset:
-    """Read a run written by :func:`save` (fully into memory; the file is closed)."""
+    """Read a run written by :func:`save` (fully into memory; the file is closed).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A netCDF file.
+
+    Returns
+    -------
+    xarray.Dataset
+        The run, with its attributes as written (``parameters`` and ``summary`` as
+        JSON text: read them with :func:`parameters_of` and :func:`summary_of`).
+    """
     with xr.open_dataset(path, engine="h5netcdf") as ds:
         return ds.load()
 
@@ -69,14 +96,14 @@ def parameters_of(ds: xr.Dataset) -> Parameters:
     try:
         return Parameters.from_json(ds.attrs["parameters"])
     except KeyError:
-        raise ValueError("dataset has no 'parameters' attribute: not a segen run") from None
+        raise InputError("dataset has no 'parameters' attribute: not a segen run") from None
 
 
 def summary_of(ds: xr.Dataset) -> dict[str, Any]:
     """The run summary (the ``--json`` object) stored in a run's attributes."""
     s = ds.attrs.get("summary")
     if s is None:
-        raise ValueError("dataset has no 'summary' attribute: not a segen run")
+        raise InputError("dataset has no 'summary' attribute: not a segen run")
     return dict(json.loads(s)) if isinstance(s, str) else dict(s)
 
 

@@ -31,6 +31,7 @@ import scipy.sparse as sp
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
 from .grid import Grid
 from .parameters import Parameters
 from .rheology import friction_constants, friction_derivative_scalar, friction_scalar
@@ -112,7 +113,7 @@ class ShearCell:
         stress_regularisation: float = STRESS_I_REG,
     ) -> None:
         if not stress_regularisation >= 0.0:
-            raise ValueError(
+            raise InputError(
                 f"stress_regularisation = {stress_regularisation!r} must be >= 0"
             )
         self.stress_regularisation = float(stress_regularisation)
@@ -184,7 +185,7 @@ class ShearCell:
         """
         pbar = self.parameters.cell.phi_mean if phi_mean is None else float(phi_mean)
         if not 0.0 < pbar < 1.0:
-            raise ValueError(f"phi_mean = {pbar!r} is outside the allowed range (0, 1)")
+            raise InputError(f"phi_mean = {pbar!r} is outside the allowed range (0, 1)")
         zh = self.grid.centres / self.depth
         unit = Grid(self.n_cells, 1.0)
         if isinstance(kind, str):
@@ -195,18 +196,18 @@ class ShearCell:
             elif kind == "mixed":
                 phi = np.full(self.n_cells, pbar)
             else:
-                raise ValueError(
+                raise InputError(
                     f"initial state {kind!r} is not one of {', '.join(INITIAL_STATES)}, "
                     "an array of cell values or a function of zh"
                 )
         else:
             phi = np.asarray(kind(zh) if callable(kind) else kind, dtype=float)
             if phi.shape != (self.n_cells,):
-                raise ValueError(
+                raise InputError(
                     f"initial profile has shape {phi.shape}, expected ({self.n_cells},)"
                 )
             if not np.all(np.isfinite(phi)) or phi.min() < 0.0 or phi.max() > 1.0:
-                raise ValueError("initial profile must be finite and within [0, 1]")
+                raise InputError("initial profile must be finite and within [0, 1]")
         return self.join(np.zeros(self.n_cells), phi)
 
     # --- face quantities ----------------------------------------------------------

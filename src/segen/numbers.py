@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .errors import InputError
 from .parameters import Parameters
 from .rheology import bidisperse_friction, friction, friction_derivative
 from .segregation import reference_state, segregation_function
@@ -90,7 +91,7 @@ def granular_viscosity(parameters: Parameters, variant: str = "secant") -> float
     if variant == "tangent":
         dmub = float(bidisperse_friction(friction_derivative(I0, rh), c.phi_mean, m.chi_mu))
         return p0 * dmub * d0 / math.sqrt(p0 / m.grain_density) / rho_bulk
-    raise ValueError(f"variant {variant!r} is not 'secant' or 'tangent'")
+    raise InputError(f"variant {variant!r} is not 'secant' or 'tangent'")
 
 
 def reference_diffusivity(parameters: Parameters) -> float:

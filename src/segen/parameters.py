@@ -1,8 +1,9 @@
 """Model parameters: frozen, keyword-only dataclasses with units and range checks.
 
 Every field carries its unit, long name and symbol in its metadata, and a range
-that is checked when the object is built. A bad value raises a ``ValueError`` that
-names the field, the value and the allowed range. Parameters serialise to and from
+that is checked when the object is built. A bad value raises
+:class:`segen.errors.InputError` (a ``ValueError``) that names the field, the value
+and the allowed range. Parameters serialise to and from
 JSON exactly (floats are written with ``repr``, which round-trips).
 
 The preset :func:`paper_parameters` reproduces the table ``tab:params`` of the paper
@@ -18,6 +19,8 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Self
 
+from .errors import InputError
+
 __all__ = [
     "Material",
     "Rheology",
@@ -31,7 +34,7 @@ __all__ = [
     "describe",
 ]
 
-#: Names of the Barker & Gray (2017) regularisation choices (MODEL.md section 3).
+#: Names of the Barker & Gray (2017) regularisation choices (docs/model.md section 5).
 REGULARISATIONS = ("paper", "barker_gray", "c1", "as_printed")
 PRESSURE_MODES = ("constant", "lithostatic")
 TOP_CONDITIONS = ("velocity", "stress")
@@ -82,21 +85,21 @@ def _check_fields(obj: Any) -> None:
         meta = f.metadata
         if meta.get("choices") is not None:
             if value not in meta["choices"]:
-                raise ValueError(
+                raise InputError(
                     f"{cls}.{f.name} = {value!r} is not one of {', '.join(meta['choices'])}"
                 )
             continue
         if value is None:  # optional fields (None means "derived")
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{cls}.{f.name} = {value!r} is not a number")
+            raise InputError(f"{cls}.{f.name} = {value!r} is not a number")
         if not math.isfinite(value):
-            raise ValueError(f"{cls}.{f.name} = {value!r} is not finite")
+            raise InputError(f"{cls}.{f.name} = {value!r} is not finite")
         lo, hi = meta["lo"], meta["hi"]
         bad_lo = lo is not None and (value <= lo if meta["lo_open"] else value < lo)
         bad_hi = hi is not None and (value >= hi if meta["hi_open"] else value > hi)
         if bad_lo or bad_hi:
-            raise ValueError(
+            raise InputError(
                 f"{cls}.{f.name} = {value!r} is outside the allowed range {_range_text(meta)}"
             )
 
@@ -108,14 +111,18 @@ class _Params:
         _check_fields(self)
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as a plain mapping (JSON-ready; units as in the field metadata)."""
         return asdict(self)  # type: ignore[call-overload]
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:
+        """Build from a mapping of field names; unknown names raise :class:`InputError`."""
+        if not isinstance(data, Mapping):
+            raise InputError(f"{cls.__name__}: expected a table of fields, got {data!r}")
         names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
         unknown = set(data) - names
         if unknown:
-            raise ValueError(f"{cls.__name__}: unknown field(s) {', '.join(sorted(unknown))}")
+            raise InputError(f"{cls.__name__}: unknown field(s) {', '.join(sorted(unknown))}")
         return cls(**data)
 
 
@@ -153,7 +160,7 @@ class Rheology(_Params):
     """mu(I) of Jop et al. (2006), partially regularised after Barker & Gray (2017).
 
     ``regularisation`` picks where the low-I branch ``sqrt(alpha / ln(A / I))`` takes
-    over (MODEL.md section 3): ``"paper"`` (I1 = 0.004, A from continuity; default),
+    over (docs/model.md section 5): ``"paper"`` (I1 = 0.004, A from continuity; default),
     ``"barker_gray"`` (I1 at the well-posedness limit I1N, A from continuity),
     ``"c1"`` (I1 and A make value and slope continuous) and ``"as_printed"``
     (the table's literal I1 = 0.005, A = 1.5647e4; discontinuous, warns).
@@ -171,7 +178,7 @@ class Rheology(_Params):
     def __post_init__(self) -> None:
         super().__post_init__()
         if not self.mu2 > self.mu1:
-            raise ValueError(
+            raise InputError(
                 f"Rheology.mu2 = {self.mu2!r} must exceed Rheology.mu1 = {self.mu1!r}"
             )
         if self.regularisation == "as_printed":
@@ -249,9 +256,9 @@ class Parameters:
             ("cell", Cell),
         ):
             if not isinstance(getattr(self, name), cls):
-                raise ValueError(f"Parameters.{name} must be a {cls.__name__}")
+                raise InputError(f"Parameters.{name} must be a {cls.__name__}")
         if self.cell.depth is None and not self.cell.mu0 > self.rheology.mu1:
-            raise ValueError(
+            raise InputError(
                 f"Cell.mu0 = {self.cell.mu0!r} must exceed Rheology.mu1 = {self.rheology.mu1!r}: "
                 "with mu0 <= mu1 the plate stress cannot overcome static friction and there "
                 "is no sheared layer, h = (mu0/mu1 - 1) p0 / (rho Phi g) <= 0"
@@ -288,19 +295,24 @@ class Parameters:
                     groups[g][key] = value
                     break
             else:
-                raise ValueError(f"unknown parameter {key!r}")
+                raise InputError(f"unknown parameter {key!r}")
         return Parameters(
             **{g: replace(getattr(self, g), **groups[g]) for g in _GROUPS}
         )
 
     def to_dict(self) -> dict[str, Any]:
+        """``{group: {field: value}}`` for the four groups (JSON-ready)."""
         return {g: getattr(self, g).to_dict() for g in _GROUPS}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Parameters:
+        """Build from ``{group: {field: value}}``; missing groups and fields take the
+        defaults (the paper's table), unknown ones raise :class:`InputError`."""
+        if not isinstance(data, Mapping):
+            raise InputError(f"Parameters: expected a table of groups, got {data!r}")
         unknown = set(data) - set(_GROUPS)
         if unknown:
-            raise ValueError(f"Parameters: unknown group(s) {', '.join(sorted(unknown))}")
+            raise InputError(f"Parameters: unknown group(s) {', '.join(sorted(unknown))}")
         return cls(
             **{g: _GROUP_CLASSES[g].from_dict(data.get(g, {})) for g in _GROUPS}  # type: ignore[arg-type]
         )
@@ -311,7 +323,12 @@ class Parameters:
 
     @classmethod
     def from_json(cls, text: str) -> Parameters:
-        return cls.from_dict(json.loads(text))
+        """Parameters from the JSON text of :meth:`to_json` (exact round trip)."""
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise InputError(f"parameters are not valid JSON: {e}") from None
+        return cls.from_dict(data)
 
 
 _GROUPS = ("material", "rheology", "closures", "cell")
@@ -323,7 +340,7 @@ _GROUP_CLASSES: dict[str, type[_Params]] = {
 }
 _FIELD_NAMES = {g: {f.name for f in fields(c)} for g, c in _GROUP_CLASSES.items()}  # type: ignore[arg-type]
 
-#: The paper's 18 runs as (mu0, R); phibar = 0.5 for all (MODEL.md section 2).
+#: The paper's 18 runs as (mu0, R); phibar = 0.5 for all (the paper, section 4).
 PAPER_RUNS: tuple[tuple[float, float], ...] = tuple(
     [(m, r) for m in (0.5, 0.8) for r in (1.25, 1.5, 1.75, 2.0, 2.25, 2.5)]
     + [(m, r) for m in (0.4, 1.2, 1.6) for r in (1.25, 2.5)]

@@ -28,6 +28,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import SymmetricalLogLocator
 
+from .errors import InputError
 from .io import parameters_of
 
 __all__ = [
@@ -37,13 +38,10 @@ __all__ = [
     "resolution_figure",
     "save_figure",
     "GPE_DISPLAY_SCALE",
-    "RESOLUTION_THRESHOLD",
 ]
 
 #: Factor applied to the GPE terms for display (the paper's axes show ``x 1e5``).
 GPE_DISPLAY_SCALE = 1e5
-#: Accepted change of Ri (relative) and M (absolute) when the resolution doubles.
-RESOLUTION_THRESHOLD = 2e-4
 
 _SEQUENTIAL = "viridis"
 #: Marker shape per wall friction mu0 (others cycle through the spare shapes).
@@ -52,7 +50,7 @@ _SPARE_MARKERS = ("P", "X", "*", "h", "<", ">")
 
 
 class PowerLaw(Protocol):
-    """What the figures need of a power-law fit (e.g. :class:`segen.study.PowerLawFit`)."""
+    """What the figures need of a power-law fit (e.g. :class:`segen.fits.PowerLawFit`)."""
 
     @property
     def exponent(self) -> float: ...
@@ -226,7 +224,7 @@ def energetics_figure(datasets: Sequence[xr.Dataset], *, symlog_ke: bool = True)
         and the colour bar of ``R_d``.
     """
     if not datasets:
-        raise ValueError("energetics_figure needs at least one run")
+        raise InputError("energetics_figure needs at least one run")
     prms = [parameters_of(ds) for ds in datasets]
     order = sorted(range(len(datasets)), key=lambda k: (prms[k].material.size_ratio,
                                                           prms[k].cell.mu0))
@@ -306,7 +304,7 @@ def scaling_figure(
         Run summaries (:func:`segen.io.summary_of`) with keys ``mu0``, ``size_ratio``,
         ``Pe``, ``pe_sr_key``, ``Ri``, ``E_gp_fraction`` and ``M``.
     ri_fit : PowerLaw, optional
-        Fit of ``Ri`` against ``Pe_sr`` (e.g. :func:`segen.study.fit_power_law`), drawn
+        Fit of ``Ri`` against ``Pe_sr`` (e.g. :func:`segen.fits.fit_power_law`), drawn
         over the data range with its exponent and 95 % interval in the legend.
     m_fit : callable, optional
         Fit of ``M`` against ``Pe``, drawn over the data range (labelled with its exponent
@@ -323,7 +321,7 @@ def scaling_figure(
         ``c_E = 0`` curve ``(4/Pe) tanh(Pe/4)``; and the colour bar of ``R_d``.
     """
     if not rows:
-        raise ValueError("scaling_figure needs at least one summary row")
+        raise InputError("scaling_figure needs at least one summary row")
     mu0 = np.array([_value(r, "mu0") for r in rows])
     ratio = np.array([_value(r, "size_ratio") for r in rows])
     pe_sr = np.array([_value(r, pe_sr_key) for r in rows])
@@ -407,23 +405,26 @@ def scaling_figure(
 
 
 def resolution_figure(
-    rows: Sequence[Mapping[str, Any]],
-    check_rows: Sequence[Mapping[str, Any]],
+    pairs: Sequence[Mapping[str, Any]],
     *,
-    threshold: float = RESOLUTION_THRESHOLD,
+    threshold: float,
+    run_label: str = "run",
 ) -> Figure:
     r"""Change of Ri (relative) and M (absolute) when the resolution is doubled.
 
-    Runs are matched on ``(mu0, size_ratio)``; runs without a check are left out.
+    The runs come already paired with their checks (by run identity:
+    :func:`segen.report.resolution_check`); this function only draws them.
 
     Parameters
     ----------
-    rows : sequence of mapping
-        Summaries at the study resolution.
-    check_rows : sequence of mapping
-        Summaries of the same runs at the doubled resolution.
-    threshold : float, optional
-        Accepted change, drawn as a horizontal line [1].
+    pairs : sequence of mapping
+        One per run, with ``run`` (its label), ``dRi_rel`` and ``dM`` [1], and
+        ``n_cells``, ``n_check`` (the two resolutions) [1].
+    threshold : float
+        Accepted change, drawn as a horizontal line [1] (the study's criterion,
+        :data:`segen.report.RESOLUTION_TOL`).
+    run_label : str, optional
+        What the run labels list (the x-axis title), e.g. ``"mu0 / size_ratio"``.
 
     Returns
     -------
@@ -431,19 +432,9 @@ def resolution_figure(
         Two axes, one marker per run on log y axes: ``|Ri_2N - Ri_N| / |Ri_N|`` and
         ``|M_2N - M_N|`` (exact zeros drawn at the bottom of the axis).
     """
-    checks = {(round(_value(r, "mu0"), 9), round(_value(r, "size_ratio"), 9)): r
-              for r in check_rows}
-    labels: list[str] = []
-    d_ri: list[float] = []
-    d_m: list[float] = []
-    for r in rows:
-        key = (round(_value(r, "mu0"), 9), round(_value(r, "size_ratio"), 9))
-        c = checks.get(key)
-        if c is None:
-            continue
-        labels.append(f"{key[0]:g}/{key[1]:g}")
-        d_ri.append(abs(_value(c, "Ri") - _value(r, "Ri")) / abs(_value(r, "Ri")))
-        d_m.append(abs(_value(c, "M") - _value(r, "M")))
+    labels = [str(p["run"]) for p in pairs]
+    d_ri = [_value(p, "dRi_rel") for p in pairs]
+    d_m = [_value(p, "dM") for p in pairs]
 
     fig = Figure(figsize=(max(6.0, 0.45 * len(labels) + 3.0), 5.0), layout="constrained")
     ax_ri, ax_m = fig.subplots(2, 1, sharex=True)
@@ -460,9 +451,9 @@ def resolution_figure(
         ax.grid(True, which="major", axis="y", color="0.9")
         ax.legend(loc="best", fontsize="small")
     ax_m.set_xticks(x, labels, rotation=60, ha="right", fontsize="small")
-    ax_m.set_xlabel(r"run ($\mu_0$ / $R_d$)")
-    n = {int(_value(r, "n_cells")) for r in rows if r.get("n_cells") is not None}
-    n2 = {int(_value(r, "n_cells")) for r in check_rows if r.get("n_cells") is not None}
+    ax_m.set_xlabel(f"run ({run_label})")
+    n = {int(_value(p, "n_cells")) for p in pairs if p.get("n_cells") is not None}
+    n2 = {int(_value(p, "n_check")) for p in pairs if p.get("n_check") is not None}
     if n and n2:
         fig.suptitle(f"resolution check: N = {'/'.join(map(str, sorted(n)))} vs "
                      f"{'/'.join(map(str, sorted(n2)))} cells")

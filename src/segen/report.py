@@ -1,10 +1,11 @@
 """The study report: tables, fits, figures and the comparison with the paper.
 
-:func:`write_report` turns the run summaries of a study into ``report.md``, an HTML
-rendering with the figures inline, ``fits.json`` and the figures (PNG and PDF). For
-the paper's study (``kind = "paper"``) it adds the paper's figures 1-3 and a
-point-by-point comparison with the paper's claims, each verdict computed from the
-runs.
+:func:`write_report` turns a :class:`segen.study.StudyResult` into ``report.md``, an
+HTML rendering with the figures inline, ``fits.json`` and the figures (PNG and PDF).
+For the paper's study (``kind = "paper"``) it adds the paper's figures 1-3 and a
+point-by-point comparison with the paper's claims, each verdict and each sentence
+about the runs computed from the runs. A run is paired with its resolution check and
+with its parameters by its identity (``run_id``), never by parameter values.
 """
 
 from __future__ import annotations
@@ -17,71 +18,101 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
+import xarray as xr
 
+from .fits import PowerLawFit, study_fits
 from .io import atomic_write_text, load
-from .parameters import Parameters
 from .rheology import regularisation_constants
 from .steady import steady_state
-from .study import PowerLawFit, Study, fit_power_law
+from .study import RunSpec, Study, StudyResult
 
-__all__ = ["write_report", "resolution_check", "exact_check", "fits_of"]
+__all__ = ["write_report", "resolution_check", "exact_check", "RESOLUTION_TOL"]
 
-#: Resolution criterion of the study (issue: Ri and M change by < 2e-4 on doubling).
+#: Resolution criterion of the study: Ri (relative) and M (absolute) change by less
+#: than this when the cells are doubled.
 RESOLUTION_TOL = 2e-4
-
-
-def _key(r: dict[str, Any]) -> tuple[float, float]:
-    return (float(r["mu0"]), float(r["size_ratio"]))
-
-
-def _run_of(slug: str) -> str:
-    """The run a slug names, without its resolution (pairs a run with its check)."""
-    return slug.rsplit("_N=", 1)[0]
 
 
 def resolution_check(
     rows: list[dict[str, Any]], check_rows: list[dict[str, Any]]
 ) -> list[dict[str, Any]]:
-    """Per run: relative change of Ri and absolute change of M at the doubled resolution."""
-    by = {_run_of(r["slug"]): r for r in check_rows}
+    """Per run, the change of its steady values when the cells are doubled.
+
+    Parameters
+    ----------
+    rows, check_rows : list of dict
+        Summaries at the study resolution and at the check resolution, each with its
+        run's identity ``run_id`` (:attr:`segen.study.RunSpec.run_id`), by which they
+        are paired; a run without a check is left out.
+
+    Returns
+    -------
+    list of dict
+        Per run: ``run_id``, ``run`` (label), ``n_cells``, ``n_check``, ``dRi_rel``
+        (``|Ri_2N / Ri_N - 1|``), ``dM`` and ``dE_gp`` (absolute changes) [1].
+    """
+    by = {r["run_id"]: r for r in check_rows}
     out = []
     for r in rows:
-        c = by.get(_run_of(r["slug"]))
+        c = by.get(r["run_id"])
         if c is None:
             continue
         out.append({
-            "mu0": r["mu0"], "size_ratio": r["size_ratio"], "n_cells": r["n_cells"],
+            "run_id": r["run_id"], "run": r.get("run", r["slug"]), "n_cells": r["n_cells"],
             "n_check": c["n_cells"], "dRi_rel": abs(c["Ri"] / r["Ri"] - 1.0),
             "dM": abs(c["M"] - r["M"]), "dE_gp": abs(c["E_gp"] - r["E_gp"]),
         })
     return out
 
 
-def exact_check(specs: list[Parameters], rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per run: integrated steady values against the semi-analytic steady state."""
+def exact_check(specs: list[RunSpec], rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per run, its integrated steady values against the semi-analytic steady state.
+
+    Parameters
+    ----------
+    specs : list of RunSpec
+        The study's runs (their parameters feed :func:`segen.steady.steady_state`).
+    rows : list of dict
+        Summaries with ``run_id``; each is paired with the spec of that identity.
+
+    Returns
+    -------
+    list of dict
+        Per run with a closed-form steady state: ``run_id``, ``run``, the signed
+        errors ``dE_gp``, ``dM``, ``dRi_rel`` and the exact values [1].
+    """
+    by = {s.run_id: s for s in specs}
     out = []
-    for prm, r in zip(specs, rows, strict=True):
+    for r in rows:
         try:
-            ss = steady_state(prm)
+            ss = steady_state(by[r["run_id"]].parameters)
         except NotImplementedError:  # mixed constant/shear closures: no closed form
             continue
         out.append({
-            "mu0": r["mu0"], "size_ratio": r["size_ratio"],
+            "run_id": r["run_id"], "run": r.get("run", r["slug"]),
             "dE_gp": r["E_gp"] - ss.E_gp, "dM": r["M"] - ss.M, "dRi_rel": r["Ri"] / ss.Ri - 1.0,
             "E_gp_exact": ss.E_gp, "M_exact": ss.M, "Ri_exact": ss.Ri,
         })
     return out
 
 
-def fits_of(rows: list[dict[str, Any]]) -> dict[str, PowerLawFit]:
-    """The study's power laws: Ri vs Pe_sr (secant and tangent Sc) and M vs Pe."""
-    Ri = [r["Ri"] for r in rows]
+def _near(a: Any, b: float) -> bool:
+    return bool(np.isclose(float(a), b, rtol=1e-9, atol=0.0))
+
+
+def _signs(ds: xr.Dataset) -> dict[str, Any]:
+    """What the report says about the signs of Psi_gps and Psi_gpd, measured on a run.
+
+    At th = 0 the layer is at rest and both vanish, so the first output is left out.
+    """
+    gps = ds["Psi_gps"].values[1:]
+    gpd = ds["Psi_gpd"].values[1:]
+    nz = gpd[gpd != 0.0]
+    changes = int(np.count_nonzero(np.diff(np.sign(nz)) != 0))
     return {
-        "Ri_vs_Pe_sr": fit_power_law([r["Pe_sr"] for r in rows], Ri, "Pe_sr", "Ri"),
-        "Ri_vs_Pe_sr_tangent": fit_power_law([r["Pe_sr_tangent"] for r in rows], Ri,
-                                             "Pe_sr_tangent", "Ri"),
-        "M_vs_Pe": fit_power_law([r["Pe"] for r in rows], [r["M"] for r in rows], "Pe", "M"),
+        "gps_negative": bool(np.all(gps < 0.0)),
+        "gps_max": float(gps.max()) if gps.size else float("nan"),
+        "gpd_positive_then_negative": bool(nz.size and nz[0] > 0 and nz[-1] < 0 and changes == 1),
     }
 
 
@@ -106,8 +137,9 @@ def _fit_text(f: PowerLawFit) -> str:
             f"[{f.exponent_ci[0]:.3f}, {f.exponent_ci[1]:.3f}], R² = {f.r_squared:.3f}, n = {f.n}")
 
 
-def _figures(study: Study, rows: list[dict[str, Any]], check_rows: list[dict[str, Any]],
-             out: Path, fits: dict[str, PowerLawFit]) -> list[tuple[str, str]]:
+def _figures(study: Study, rows: list[dict[str, Any]], res: list[dict[str, Any]],
+             out: Path, fits: dict[str, PowerLawFit],
+             signs: dict[str, dict[str, Any]]) -> list[tuple[str, str]]:
     """Make the figures; returns (stem relative to out, caption) pairs."""
     from .plotting import (
         energetics_figure,
@@ -119,47 +151,98 @@ def _figures(study: Study, rows: list[dict[str, Any]], check_rows: list[dict[str
 
     figs: list[tuple[str, str]] = []
     fdir = out / "figures"
-    files = {_key(r): out / "runs" / f"{s.slug}.nc" for r, s in zip(rows, study.runs, strict=True)}
     if study.kind == "paper":
-        k1 = (0.5, 2.5)
-        if k1 in files:
-            save_figure(space_time_figure(load(files[k1])), fdir / "fig1_space_time")
-            figs.append(("figures/fig1_space_time", "fig1"))
-        k2 = sorted(k for k in files if k[0] == 0.8)
-        if k2:
-            save_figure(energetics_figure([load(files[k]) for k in k2]), fdir / "fig2_energetics")
-            figs.append(("figures/fig2_energetics", "fig2"))
+        # The paper's figures show chosen runs: Fig. 1 mu0 = 0.5, R = 2.5; Fig. 2 mu0 = 0.8.
+        fig1 = [r for r in rows if _near(r["mu0"], 0.5) and _near(r["size_ratio"], 2.5)]
+        if fig1:
+            ds = load(_file(out, fig1[0]))
+            save_figure(space_time_figure(ds), fdir / "fig1_space_time")
+            figs.append(("figures/fig1_space_time", _fig1_caption(ds, fig1[0])))
+        fig2 = sorted((r for r in rows if _near(r["mu0"], 0.8)), key=lambda r: r["size_ratio"])
+        if fig2:
+            save_figure(energetics_figure([load(_file(out, r)) for r in fig2]),
+                        fdir / "fig2_energetics")
+            figs.append(("figures/fig2_energetics",
+                         _fig2_caption([(r, signs[r["run_id"]]) for r in fig2])))
     save_figure(scaling_figure(rows, ri_fit=fits.get("Ri_vs_Pe_sr")), fdir / "fig3_scaling")
-    figs.append(("figures/fig3_scaling", "fig3"))
+    figs.append(("figures/fig3_scaling", _CAPTIONS["fig3"]))
     save_figure(scaling_figure(rows, ri_fit=fits.get("Ri_vs_Pe_sr_tangent"),
                                pe_sr_key="Pe_sr_tangent"), fdir / "fig3_scaling_tangent")
-    figs.append(("figures/fig3_scaling_tangent", "fig3t"))
-    if check_rows:
-        save_figure(resolution_figure(rows, check_rows), fdir / "resolution")
-        figs.append(("figures/resolution", "resolution"))
+    figs.append(("figures/fig3_scaling_tangent", _CAPTIONS["fig3t"]))
+    if res:
+        save_figure(resolution_figure(res, threshold=RESOLUTION_TOL,
+                                      run_label=" / ".join(study.grid_keys) or "run"),
+                    fdir / "resolution")
+        figs.append(("figures/resolution", _CAPTIONS["resolution"]))
     return figs
 
 
+def _file(out: Path, r: dict[str, Any]) -> Path:
+    """The netCDF file of a run (named by its slug)."""
+    return out / "runs" / f"{r['slug']}.nc"
+
+
+def _range(values: list[float], spec: str = ".2g") -> str:
+    lo, hi = min(values), max(values)
+    return format(lo, spec) if format(lo, spec) == format(hi, spec) else (
+        f"{lo:{spec}} .. {hi:{spec}}")
+
+
+def _fig1_caption(ds: xr.Dataset, r: dict[str, Any]) -> str:
+    """Caption of Fig. 1: what is plotted, and the end state as measured on the run."""
+    phi_end = ds["phi"].isel(time=-1).values  # cells bottom (z = 0) to top
+    inverse = phi_end[0] > phi_end[-1]
+    graded = ("inversely graded (small grains below)" if inverse else
+              "not inversely graded")
+    gpe_t = r.get("gpe_equilibrium_time")
+    return (
+        f"**Figure 1 (b, c)** — mu0 = {r['mu0']:g}, R = {r['size_ratio']:g}. Left: the "
+        f"small-grain concentration phi(th, zh) from the {r['initial']} start. At the end "
+        f"(th = {r['t_end']:.3g}, {r['status']}) the layer is {graded}: phi = "
+        f"{phi_end[0]:.3f} in the bottom cell and {phi_end[-1]:.3f} in the top one"
+        + (f"; segregation and diffusion balance (1 %) from th = {gpe_t:.3g}" if gpe_t else "")
+        + ". Right: velocity profiles uh(zh) at log-spaced times"
+        + (f"; the plate work and friction balance (1 %) from th = "
+           f"{r['ke_equilibrium_time']:.2g}" if r.get("ke_equilibrium_time") else "")
+        + "."
+    )
+
+
+def _fig2_caption(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> str:
+    """Caption of Fig. 2, each statement measured on the runs shown (summary, signs)."""
+    n = len(runs)
+    rows = [r for r, _ in runs]
+    neg = sum(sg["gps_negative"] for _, sg in runs)
+    flip = sum(sg["gpd_positive_then_negative"] for _, sg in runs)
+    phase = [r["phase_time"] for r in rows if r["phase_time"] is not None]
+    ke_t = [r["ke_equilibrium_time"] for r in rows if r["ke_equilibrium_time"]]
+    gpe_t = [r["gpe_equilibrium_time"] for r in rows if r["gpe_equilibrium_time"]]
+    by_r = sorted(rows, key=lambda r: r["size_ratio"])
+    e_gp = np.array([r["E_gp"] for r in by_r])
+    further = n > 1 and bool(np.all(np.diff(e_gp) < 0))
+    gps = "negative at every output after the start" + (
+        (f" in all {n} runs" if n > 1 else "") if neg == n else
+        f" in {neg} of {n} runs only (largest value {max(sg['gps_max'] for _, sg in runs):.2g})")
+    ratios = ", ".join(f"{r['size_ratio']:g}" for r in by_r)
+    text = (
+        f"**Figure 2** — mu0 = {rows[0]['mu0']:g}, R = {ratios}. (a) Psi_gps (solid, x 1e5) is "
+        f"{gps}; Psi_gpd (dashed, x 1e5) is positive and then negative, changing sign once, "
+        f"in {flip} of {n} runs"
+        + (f" (phase time th = {_range(phase, '.3g')})" if phase else "")
+        + ". (b) Sigma_k and Psi_mu: plate work and frictional dissipation"
+        + (f", balanced to 1 % from th = {_range(ke_t)}" if ke_t else "")
+        + ". (c) dE_k/dt and dE_gp/dt (x 1e5)"
+        + (f"; the GPE budget balances to 1 % only from th = {_range(gpe_t, '.3g')}"
+           if gpe_t else "")
+        + ". "
+    )
+    if n > 1:
+        text += ("The steady E_gp falls monotonically with R (larger R segregates further)."
+                 if further else "The steady E_gp does not fall monotonically with R.")
+    return text
+
+
 _CAPTIONS = {
-    "fig1": (
-        "**Figure 1 (b, c)** — mu0 = 0.5, R = 2.5. Left: the small-grain concentration "
-        "phi(th, zh). The normally graded start (small grains on top) holds until the shear "
-        "has spread through the layer (th ~ 1); small grains then percolate down through the "
-        "large ones, the layer overturns and settles, at th ~ 1e4, into a steady inversely "
-        "graded state with a diffuse interface kept by shear-induced remixing. Right: velocity "
-        "profiles uh(zh): the impulsively started plate shears a thin top layer first; by "
-        "th ~ 1 the profile is established; later changes follow the concentration through "
-        "dbar in I (the large-grain layer shears less, by the size ratio)."
-    ),
-    "fig2": (
-        "**Figure 2** — mu0 = 0.8, all six R. (a) Psi_gps (solid) is negative throughout: "
-        "segregation always consumes the GPE of the small grains; Psi_gpd (dashed) is positive "
-        "(diffusion also lowers the GPE) until the phase time, then negative (diffusion raises "
-        "it) until the two balance. (b) Sigma_k and Psi_mu: plate work and frictional "
-        "dissipation, nearly equal after the momentum transient (th ~ 1). (c) dE_k/dt dies "
-        "within th ~ 1-10; dE_gp/dt (x 1e5) only at th ~ 1e4-1e5. Larger R segregates faster "
-        "and further."
-    ),
     "fig3": (
         "**Figure 3** — all runs. (a) energy partition E_gp/E_me and E_k/E_me vs Pe_sr "
         "(secant Sc); (b) Ri vs Pe_sr with the fitted power law; (c) M vs Pe with the exact "
@@ -168,16 +251,23 @@ _CAPTIONS = {
     "fig3t": "**Figure 3, tangent Sc** — as Figure 3 with the tangent granular viscosity in Sc.",
     "resolution": (
         "**Resolution check** — change of Ri (relative) and M (absolute) when the cells are "
-        "doubled, per run, against the 2e-4 criterion."
+        f"doubled, per run, against the {RESOLUTION_TOL:g} criterion."
     ),
 }
 
 
-def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
-                      I1: float) -> str:
-    """Point-by-point comparison with the paper's claims, verdicts computed from runs."""
+def _paper_comparison(rows: list[dict[str, Any]], signs: dict[str, dict[str, Any]],
+                      fits: dict[str, PowerLawFit], I1: float) -> str:
+    """Point-by-point comparison with the paper's claims, verdicts computed from runs.
+
+    ``signs`` maps each run's ``run_id`` to :func:`_signs` of its dataset.
+    """
+    from scipy import stats  # deferred: scipy.stats is slow to import
+
     n = len(rows)
     phased = [r for r in rows if r["phase_time"] is not None]
+    two_phase = [r for r in rows if signs[r["run_id"]]["gpd_positive_then_negative"]
+                 and signs[r["run_id"]]["gps_negative"]]
     psr = np.array([r["Pe_sr"] for r in rows])
     psr_t = np.array([r["Pe_sr_tangent"] for r in rows])
     pe = np.array([r["Pe"] for r in rows])
@@ -197,10 +287,13 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
     items = []
     items.append((
         "Two energetic phases (Psi_gpd positive, then negative; Psi_gps always negative)",
-        "matches" if len(phased) == n else f"matches in {len(phased)} of {n} runs",
-        f"Psi_gpd changes sign in {len(phased)} of {n} runs, at th = "
-        f"{min(r['phase_time'] for r in phased):.3g} to {max(r['phase_time'] for r in phased):.3g}"
-        if phased else "no run shows a sign change",
+        "matches" if len(two_phase) == n else f"matches in {len(two_phase)} of {n} runs",
+        f"Psi_gps is negative at every output after the start in "
+        f"{sum(sg['gps_negative'] for sg in signs.values())} of {n} runs; Psi_gpd is positive, "
+        f"then negative (one sign change) in "
+        f"{sum(sg['gpd_positive_then_negative'] for sg in signs.values())} of {n} runs"
+        + (f", the change at th = {_range([r['phase_time'] for r in phased], '.3g')}"
+           if phased else ""),
     ))
     items.append((
         "KE reaches its equilibrium much faster than the GPE",
@@ -270,14 +363,30 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
     return table
 
 
-def write_report(study: Study, rows: list[dict[str, Any]], check_rows: list[dict[str, Any]],
-                 out: str | os.PathLike[str]) -> dict[str, Any]:
-    """Write ``report.md``, ``report.html``, ``fits.json`` and the figures into ``out``."""
-    out = Path(out)
-    fits = fits_of(rows) if len(rows) >= 3 else {}
+def write_report(result: StudyResult) -> dict[str, Any]:
+    """Write ``report.md``, ``report.html``, ``fits.json`` and the figures of a study.
+
+    Parameters
+    ----------
+    result : StudyResult
+        From :func:`segen.study.run_study`; the report goes into ``result.output``
+        next to the run files it reads (``runs/<slug>.nc``).
+
+    Returns
+    -------
+    dict
+        ``fits`` (name to :class:`segen.fits.PowerLawFit`), ``resolution`` and
+        ``exact`` (the checks, per run), ``figures`` (stem, caption) and ``report``
+        (the path of ``report.md``).
+    """
+    study, rows, check_rows, out = result.study, result.rows, result.check_rows, result.output
+    fits = study_fits(rows) if len(rows) >= 3 else {}
     res = resolution_check(rows, check_rows)
-    exact = exact_check([s.parameters for s in study.runs], rows)
-    figs = _figures(study, rows, check_rows, out, fits) if rows else []
+    exact = exact_check(study.runs, rows)
+    # The sign statements of the paper comparison and Fig. 2 are measured on the runs.
+    signs = ({r["run_id"]: _signs(load(_file(out, r))) for r in rows}
+             if study.kind == "paper" else {})
+    figs = _figures(study, rows, res, out, fits, signs) if rows else []
     atomic_write_text(out / "fits.json", json.dumps({k: f.as_dict() for k, f in fits.items()},
                                                      indent=2))
     r0 = rows[0] if rows else {}
@@ -346,16 +455,18 @@ def write_report(study: Study, rows: list[dict[str, Any]], check_rows: list[dict
                f"- M vs Pe: {_fit_text(fits['M_vs_Pe'])}", ""]
     if study.kind == "paper" and fits:
         I1 = regularisation_constants(study.runs[0].parameters.rheology).I1
-        md += ["## Comparison with the paper", "", _paper_comparison(rows, fits, I1), ""]
+        md += ["## Comparison with the paper", "", _paper_comparison(rows, signs, fits, I1), ""]
     if figs:
         md += ["## Figures", ""]
         for stem, cap in figs:
-            md += [f"![{cap}]({stem}.png)", "", _CAPTIONS.get(cap, ""), ""]
+            md += [f"![{Path(stem).name}]({stem}.png)", "", cap, ""]
+    if result.failed:  # the report covers the finished runs only: say so
+        md += [f"**Not included**: {result.failure_message()}", ""]
     text = "\n".join(md) + "\n"
     atomic_write_text(out / "report.md", text)
     atomic_write_text(out / "report.html", _html(text, study.name))
-    return {"rows": rows, "check_rows": check_rows, "fits": fits, "resolution": res,
-            "exact": exact, "figures": figs}
+    return {"fits": fits, "resolution": res, "exact": exact, "figures": figs,
+            "report": out / "report.md"}
 
 
 def _html(markdown: str, title: str) -> str:

@@ -25,6 +25,7 @@ from numba import njit, vectorize
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
+from .errors import InputError
 from .parameters import Rheology
 
 __all__ = [
@@ -163,7 +164,7 @@ def critical_inertial_number(mu1: float, mu2: float, I0: float) -> float:
     c = ill_posedness_jop2006(grid, mu1, mu2, I0)
     k = int(np.argmin(c))
     if c[k] >= 0.0:
-        raise ValueError("Jop's mu(I) with these constants is ill-posed for every I")
+        raise InputError("Jop's mu(I) with these constants is ill-posed for every I")
     lo = int(np.nonzero(c[:k] > 0.0)[0][-1])
     return float(
         brentq(lambda x: float(ill_posedness_jop2006(x, mu1, mu2, I0)), grid[lo], grid[lo + 1],
@@ -217,7 +218,7 @@ def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
 
         I1 = float(brentq(slope_gap, 1e-9, 10.0, xtol=1e-16, rtol=4 * np.finfo(float).eps))
     else:  # pragma: no cover - Rheology validates the choice
-        raise ValueError(f"unknown regularisation {choice!r}")
+        raise InputError(f"unknown regularisation {choice!r}")
     return RegularisationConstants(I1, _continuity_A(I1, r))
 
 

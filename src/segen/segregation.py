@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
 from .parameters import Parameters
 
 __all__ = [
@@ -257,7 +258,7 @@ def law_constants(kind: str, name: str, parameters: Parameters) -> tuple[int, Fl
         if name == "constant":
             gd0, d0, _ = reference_state(parameters)
             return 1, np.array([cl.cA * gd0 * d0 * d0])
-    raise ValueError(f"unknown {kind} law {name!r}")
+    raise InputError(f"unknown {kind} law {name!r}")
 
 
 def _registry_entry(kind: str, name: str) -> ClosureLaw:

@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike
 
 from . import __version__
 from .energetics import ATTRS, ENERGIES, RATES, energies, energy_change, rate_vector
+from .errors import InputError
 from .model import STRESS_I_REG, ShearCell
 from .numbers import (
     degree_of_mixing,
@@ -166,17 +167,17 @@ def simulate(
         If the integrator fails (the message says when, why and what to try).
     """
     if not (rtol > 0 and math.isfinite(rtol)):
-        raise ValueError(f"rtol = {rtol!r} must be positive")
+        raise InputError(f"rtol = {rtol!r} must be positive")
     if atol is None:
         atol = rtol * 1e-2
     if not (atol > 0 and math.isfinite(atol)):
-        raise ValueError(f"atol = {atol!r} must be positive")
+        raise InputError(f"atol = {atol!r} must be positive")
     if not (steady_tol > 0):
-        raise ValueError(f"steady_tol = {steady_tol!r} must be positive")
+        raise InputError(f"steady_tol = {steady_tol!r} must be positive")
     if not (t_max > 0):
-        raise ValueError(f"t_max = {t_max!r} must be positive")
+        raise InputError(f"t_max = {t_max!r} must be positive")
     if int(n_cells) != n_cells:
-        raise ValueError(f"n_cells = {n_cells!r} must be an integer")
+        raise InputError(f"n_cells = {n_cells!r} must be an integer")
     model = ShearCell(parameters, n_cells, stress_regularisation)
     pe_cell = model.cell_peclet()
     if pe_cell > 2.0:
@@ -245,9 +246,9 @@ def check_run_options(options: dict[str, Any]) -> None:
     """Raise a ValueError naming the first unknown or mistyped option of :func:`simulate`."""
     for key, value in options.items():
         if key not in RUN_OPTIONS:
-            raise ValueError(f"unknown run option {key!r} (known: {', '.join(RUN_OPTIONS)})")
+            raise InputError(f"unknown run option {key!r} (known: {', '.join(RUN_OPTIONS)})")
         if isinstance(value, bool) or not isinstance(value, RUN_OPTIONS[key]):
-            raise ValueError(f"run option {key} = {value!r} has the wrong type")
+            raise InputError(f"run option {key} = {value!r} has the wrong type")
 
 
 def resolved_options(options: dict[str, Any]) -> dict[str, Any]:

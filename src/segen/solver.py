@@ -28,6 +28,7 @@ from scipy.integrate import BDF, LSODA, Radau
 from scipy.optimize import brentq
 
 from .bdf import BandedBDF
+from .errors import InputError
 
 __all__ = ["integrate", "Integration", "SignChange", "SolverError", "METHODS"]
 
@@ -173,7 +174,7 @@ def integrate(
         If the integrator fails.
     """
     if method not in METHODS:
-        raise ValueError(f"method {method!r} is not one of {', '.join(METHODS)}")
+        raise InputError(f"method {method!r} is not one of {', '.join(METHODS)}")
     y0 = np.asarray(y0, dtype=float)
     opts: dict[str, Any] = dict(rtol=rtol, atol=atol)
     if first_step is not None:

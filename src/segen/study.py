@@ -23,12 +23,19 @@ whose stored parameters and resolution match and recomputes nothing else, so a
 study killed at any point loses no finished run. Runs go to a process pool over
 the machine's cores, or to a Dask cluster (``dask="local"`` or a scheduler
 address; needs ``pip install segen[dask]``).
+
+:func:`run_study` runs and tabulates; it returns a :class:`StudyResult` and writes no
+report (:func:`segen.report.write_report` does, from that result). Every run carries an
+identity, :attr:`RunSpec.run_id` (a hash of its parameters and options, the same at
+every resolution), by which a run is paired with its resolution check everywhere.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import itertools
+import json
 import logging
 import math
 import os
@@ -40,9 +47,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from scipy import stats
-
+from .errors import InputError
 from .io import atomic_write_text, load, parameters_of, save, summary_of
 from .parameters import Parameters
 from .simulation import resolved_options
@@ -50,12 +55,13 @@ from .simulation import resolved_options
 __all__ = [
     "Study",
     "StudyError",
+    "StudyResult",
     "RunSpec",
     "load_study",
     "paper_study_path",
     "run_study",
-    "PowerLawFit",
-    "fit_power_law",
+    "with_cells",
+    "write_summary_csv",
     "SUMMARY_COLUMNS",
 ]
 
@@ -77,12 +83,32 @@ class StudyError(RuntimeError):
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of a study: its parameters, resolution and file name."""
+    """One run of a study: its parameters, resolution, file name and grid values.
+
+    ``slug`` names the file (it includes the resolution); ``values`` are the grid
+    values that distinguish the run within its study (for labels); :attr:`run_id`
+    is the run's identity.
+    """
 
     parameters: Parameters
     n_cells: int
     slug: str
     options: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    values: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+
+    @property
+    def run_id(self) -> str:
+        """The run's identity: a hash of its parameters and run options, not of its
+        resolution, so a run and its resolution check share it (12 hex digits)."""
+        text = json.dumps([self.parameters.to_json(), sorted(self.options.items())],
+                          default=repr)
+        return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+    @property
+    def label(self) -> str:
+        """Short label of the run within its study: its grid values joined by '/'."""
+        return "/".join(f"{v:g}" if isinstance(v, float) else str(v)
+                        for v in self.values.values()) or self.slug
 
 
 @dataclass
@@ -96,6 +122,46 @@ class Study:
     description: str = ""
     kind: str = "generic"
 
+    @property
+    def grid_keys(self) -> list[str]:
+        """The parameter names the grid varies, in file order (the parts of a label)."""
+        keys: list[str] = []
+        for r in self.runs:
+            keys += [k for k in r.values if k not in keys]
+        return keys
+
+
+@dataclass
+class StudyResult:
+    """What :func:`run_study` returns: the runs' summaries, ready for a report.
+
+    ``rows`` and ``check_rows`` are the summaries (:func:`segen.io.summary_of`) of the
+    finished runs at the study resolution and at the check resolution, in study
+    order, each with the keys ``slug``, ``run_id`` and ``run`` (its label) added;
+    ``failed`` lists ``{"slug", "error"}`` of the runs that failed (nothing was
+    written for them; a rerun retries them).
+    """
+
+    study: Study
+    output: Path
+    rows: list[dict[str, Any]]
+    check_rows: list[dict[str, Any]]
+    failed: list[dict[str, Any]]
+    elapsed_s: float
+
+    def failure_message(self) -> str:
+        """One line saying which runs failed and what to do; empty if none did."""
+        if not self.failed:
+            return ""
+        detail = "; ".join(f"{r['slug']}: {r['error']}" for r in self.failed[:3])
+        return (f"{len(self.failed)} run(s) failed and were not written (a rerun retries "
+                f"them); {len(self.rows)} written in {self.output}: {detail}")
+
+    def raise_for_failures(self) -> None:
+        """Raise :class:`StudyError` if any run failed."""
+        if self.failed:
+            raise StudyError(self.failure_message())
+
 
 def paper_study_path() -> Path:
     """The study file of the paper's 18 runs, shipped with the package."""
@@ -107,12 +173,22 @@ def _slug(values: dict[str, Any], n_cells: int) -> str:
     return "_".join(parts + [f"N={n_cells}"]).replace("/", "-")
 
 
-def load_study(path: str | os.PathLike[str], cells: int | None = None) -> Study:
+def load_study(path: str | os.PathLike[str]) -> Study:
     """Parse a study TOML file (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or path-like
+        The study file.
+
+    Returns
+    -------
+    Study
+        The runs (and their resolution checks) with their parameters and options.
 
     Raises
     ------
-    ValueError
+    InputError
         With a message naming the offending table or key.
     """
     path = Path(path)
@@ -120,45 +196,48 @@ def load_study(path: str | os.PathLike[str], cells: int | None = None) -> Study:
         with open(path, "rb") as fh:
             doc = tomllib.load(fh)
     except FileNotFoundError:
-        raise ValueError(f"study file {str(path)!r} not found") from None
+        raise InputError(f"study file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"study file {str(path)!r} is not valid TOML: {e}") from None
+        raise InputError(f"study file {str(path)!r} is not valid TOML: {e}") from None
     unknown = set(doc) - {"study", "base", "grid"}
     if unknown:
-        raise ValueError(f"study file: unknown table(s) {', '.join(sorted(unknown))}")
+        raise InputError(f"study file: unknown table(s) {', '.join(sorted(unknown))}")
     from .simulation import check_run_options
 
     for table in ("study", "base"):
         if not isinstance(doc.get(table, {}), dict):
-            raise ValueError(f"study file: [{table}] must be a table")
+            raise InputError(f"study file: [{table}] must be a table")
     meta = dict(doc.get("study", {}))
     options = dict(meta.pop("run", {}))
     if not isinstance(options, dict):
-        raise ValueError("study file: [study.run] must be a table")
+        raise InputError("study file: [study.run] must be a table")
     if "n_cells" in options:
-        raise ValueError("study file: set the resolution with [study] cells, not [study.run]")
+        raise InputError("study file: set the resolution with [study] cells, not [study.run]")
     check_run_options(options)
-    n_cells = cells or meta.pop("cells", 200)
+    n_cells = meta.pop("cells", 200)
     if isinstance(n_cells, bool) or not isinstance(n_cells, int):
-        raise ValueError(f"study file: cells = {n_cells!r} must be an integer")
-    meta.pop("cells", None)
+        raise InputError(f"study file: cells = {n_cells!r} must be an integer")
     check = meta.pop("check_cells", None)
+    if check is not None and (isinstance(check, bool) or not isinstance(check, int)):
+        raise InputError(f"study file: check_cells = {check!r} must be an integer")
     name = str(meta.pop("name", path.stem))
     output = meta.pop("output", None)
     description = str(meta.pop("description", ""))
     kind = str(meta.pop("kind", "generic"))
     if meta:
-        raise ValueError(f"study file: unknown [study] key(s) {', '.join(sorted(meta))}")
+        raise InputError(f"study file: unknown [study] key(s) {', '.join(sorted(meta))}")
     base_doc = doc.get("base", {})
     for g, v in base_doc.items():
         if not isinstance(v, dict):
-            raise ValueError(f"study file: [base.{g}] must be a table")
+            raise InputError(f"study file: [base.{g}] must be a table")
     base = Parameters.from_dict({g: dict(v) for g, v in base_doc.items()})
     grids = doc.get("grid", [])
     if not grids or not isinstance(grids, list):
-        raise ValueError("study file: no [[grid]] of runs")
+        raise InputError("study file: no [[grid]] of runs")
     combos: list[dict[str, Any]] = []
     for g in grids:
+        if not isinstance(g, dict):
+            raise InputError("study file: each [[grid]] must be a table")
         keys = list(g)
         vals = [v if isinstance(v, list) else [v] for v in g.values()]
         for combo in itertools.product(*vals):
@@ -167,9 +246,14 @@ def load_study(path: str | os.PathLike[str], cells: int | None = None) -> Study:
                 combos.append(d)
 
     def specs(n: int) -> list[RunSpec]:
-        return [RunSpec(base.with_(**c), n, _slug(c, n), options) for c in combos]
+        return [RunSpec(base.with_(**c), n, _slug(c, n), options, c) for c in combos]
 
     runs = specs(n_cells)
+    slugs = [r.slug for r in runs]
+    clash = sorted({x for x in slugs if slugs.count(x) > 1})
+    if clash:  # two runs would share a file: values that differ beyond 6 digits
+        raise InputError(f"study file: runs {clash[0]!r} differ only beyond the 6 significant "
+                         "digits of their file names; make the grid values distinct")
     check_runs = specs(int(check)) if check else []
     return Study(name, runs, check_runs, output, description, kind)
 
@@ -310,78 +394,33 @@ def write_summary_csv(rows: list[dict[str, Any]], path: str | os.PathLike[str]) 
     return atomic_write_text(path, buf.getvalue())
 
 
-@dataclass(frozen=True)
-class PowerLawFit:
-    """``y = prefactor * x^exponent`` fitted by least squares in log space.
-
-    ``*_ci`` are 95 % confidence intervals (Student t with n - 2 degrees of freedom).
-    """
-
-    exponent: float
-    exponent_ci: tuple[float, float]
-    prefactor: float
-    prefactor_ci: tuple[float, float]
-    r_squared: float
-    n: int
-    x_name: str = "x"
-    y_name: str = "y"
-
-    def __call__(self, x: Any) -> Any:
-        return self.prefactor * np.asarray(x, dtype=float) ** self.exponent
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "x": self.x_name, "y": self.y_name, "exponent": self.exponent,
-            "exponent_ci_low": self.exponent_ci[0], "exponent_ci_high": self.exponent_ci[1],
-            "prefactor": self.prefactor, "prefactor_ci_low": self.prefactor_ci[0],
-            "prefactor_ci_high": self.prefactor_ci[1], "r_squared": self.r_squared, "n": self.n,
-        }
-
-
-def fit_power_law(x: Any, y: Any, x_name: str = "x", y_name: str = "y") -> PowerLawFit:
-    """Fit ``log10 y = log10 c + b log10 x`` by ordinary least squares.
+def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None = None,
+              dask: str | None = None, cells: int | None = None) -> StudyResult:
+    """Run a study into ``output/runs`` and write ``output/summary.csv``.
 
     Parameters
     ----------
-    x, y : array_like
-        Positive data (at least 3 points).
-    x_name, y_name : str
-        Labels kept in the result.
+    study : Study
+        From :func:`load_study`.
+    output : str or path-like
+        Output folder.
+    jobs : int, optional
+        Parallel worker processes (default: the number of cores).
+    dask : str, optional
+        A Dask scheduler address, or ``"local"``.
+    cells : int, optional
+        Another resolution for every run (the check runs at twice it).
 
     Returns
     -------
-    PowerLawFit
-        Exponent b and prefactor c with 95 % confidence intervals.
-    """
-    lx, ly = np.log10(np.asarray(x, float)), np.log10(np.asarray(y, float))
-    ok = np.isfinite(lx) & np.isfinite(ly)
-    lx, ly = lx[ok], ly[ok]
-    n = lx.size
-    if n < 3:
-        raise ValueError(f"a power-law fit needs at least 3 positive points, got {n}")
-    res = stats.linregress(lx, ly)
-    t = float(stats.t.ppf(0.975, n - 2))
-    b, a = float(res.slope), float(res.intercept)
-    sb, sa = float(res.stderr), float(res.intercept_stderr)
-    return PowerLawFit(
-        exponent=b, exponent_ci=(b - t * sb, b + t * sb),
-        prefactor=10**a, prefactor_ci=(10 ** (a - t * sa), 10 ** (a + t * sa)),
-        r_squared=float(res.rvalue**2), n=n, x_name=x_name, y_name=y_name,
-    )
-
-
-def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None = None,
-              dask: str | None = None, cells: int | None = None) -> dict[str, Any]:
-    """Run a study into ``output`` and write its tables, figures and report.
-
-    Returns the dictionary the report is made from (summaries, fits, checks).
+    StudyResult
+        The summaries of the finished runs and the failures; a failed run does not
+        stop the others. Write the report with :func:`segen.report.write_report`.
     """
     import time
 
-    from .report import write_report
-
     if cells:
-        study = load_study_override(study, cells)
+        study = with_cells(study, cells)
     out = Path(output)
     start = time.perf_counter()
     results = run_many(study.runs, out / "runs", jobs=jobs, dask=dask,
@@ -390,28 +429,32 @@ def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None 
         run_many(study.check_runs, out / "runs", jobs=jobs, dask=dask, desc="resolution check")
         if study.check_runs else []
     )
-    failed = [r for r in results + check_results if r.get("failed")]
-    ok = {r["slug"] for r in results if not r.get("failed")}
-    done = Study(study.name, [s for s in study.runs if s.slug in ok], study.check_runs,
-                 study.output, study.description, study.kind)
-    rows = [r for r in results if not r.get("failed")]
-    check_rows = [r for r in check_results if not r.get("failed")]
+    rows = _identified([r for r in results if not r.get("failed")], study.runs)
+    check_rows = _identified([r for r in check_results if not r.get("failed")],
+                             study.check_runs)
+    failed = [{"slug": r["slug"], "error": r["error"]}
+              for r in results + check_results if r.get("failed")]
     write_summary_csv(rows, out / "summary.csv")
-    result = write_report(done, rows, check_rows, out) if rows else {}
     elapsed = time.perf_counter() - start
-    log.info("study %s: %d runs (+%d checks) in %.1f s", study.name, len(rows),
-             len(check_rows), elapsed)
-    if failed:
-        detail = "; ".join(f"{r['slug']}: {r['error']}" for r in failed[:3])
-        raise StudyError(f"{len(failed)} run(s) failed and were not written (a rerun retries "
-                         f"them); {len(rows)} written and reported in {out}: {detail}")
-    return dict(result, elapsed_s=elapsed, report=out / "report.md")
+    log.info("study %s: %d runs (+%d checks, %d failed) in %.1f s", study.name, len(rows),
+             len(check_rows), len(failed), elapsed)
+    return StudyResult(study, out, rows, check_rows, failed, elapsed)
 
 
-def load_study_override(study: Study, cells: int) -> Study:
-    """The same study at another resolution (the check doubles it)."""
-    runs = [RunSpec(r.parameters, cells, r.slug.rsplit("_N=", 1)[0] + f"_N={cells}", r.options)
-            for r in study.runs]
-    checks = [RunSpec(r.parameters, 2 * cells, r.slug.rsplit("_N=", 1)[0] + f"_N={2 * cells}",
-                      r.options) for r in study.runs] if study.check_runs else []
+def _identified(rows: list[dict[str, Any]], specs: list[RunSpec]) -> list[dict[str, Any]]:
+    """The rows with their run's identity and label added (looked up by file name)."""
+    by_slug = {s.slug: s for s in specs}
+    return [dict(r, run_id=by_slug[r["slug"]].run_id, run=by_slug[r["slug"]].label)
+            for r in rows]
+
+
+def with_cells(study: Study, cells: int) -> Study:
+    """The same study at another resolution (its check, if any, at twice it)."""
+
+    def at(r: RunSpec, n: int) -> RunSpec:
+        return RunSpec(r.parameters, n, r.slug.rsplit("_N=", 1)[0] + f"_N={n}", r.options,
+                       r.values)
+
+    runs = [at(r, cells) for r in study.runs]
+    checks = [at(r, 2 * cells) for r in study.runs] if study.check_runs else []
     return Study(study.name, runs, checks, study.output, study.description, study.kind)
