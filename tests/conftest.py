@@ -5,7 +5,6 @@ from __future__ import annotations
 import warnings
 from functools import cache
 
-import pytest
 import xarray as xr
 
 from segen.parameters import paper_parameters
@@ -29,8 +28,3 @@ def cached_run(mu0: float, size_ratio: float, n_cells: int = 200, **options) -> 
     changes = tuple(sorted(options.pop("changes", {}).items()))
     frozen = tuple(sorted(options.items())) + (("changes", changes),)
     return _run(mu0, size_ratio, n_cells, frozen)
-
-
-@pytest.fixture(scope="session")
-def run_cache():
-    return cached_run

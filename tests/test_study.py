@@ -247,3 +247,23 @@ def test_sign_statements_follow_the_data():
     assert _signs(run([0, -1, 2e-9, -1], [0, 1, -1, -2]))["gps_max"] == 2e-9
     assert not _signs(run([0, -1, -1, -1], [0, 1, -1, 1]))["gpd_positive_then_negative"]
     assert not _signs(run([0, -1, -1, -1], [0, -1, 1, -1]))["gpd_positive_then_negative"]
+
+
+@pytest.mark.slow
+def test_paper_study_end_to_end_at_low_resolution(tmp_path):
+    """`segen paper` at 40 cells: all 18 runs, every figure, every computed verdict."""
+    out = tmp_path / "paper"
+    r = subprocess.run([sys.executable, "-m", "segen.cli", "paper", "--cells", "40", "-o",
+                        str(out)], capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr
+    assert "paper: 18 runs (+18 resolution checks)" in r.stdout
+    report = (out / "report.md").read_text()
+    comparison = report.split("## Comparison with the paper")[1].split("## Figures")[0]
+    assert comparison.count("\n| ") == 8  # header + 7 claims
+    # the sign statements are measured on all 18 runs
+    assert "Psi_gps is negative at every output after the start in 18 of 18 runs" in comparison
+    assert "then negative (one sign change) in 18 of 18 runs" in comparison
+    assert "negative at every output after the start in all 6 runs" in report  # Fig. 2
+    assert {p.stem for p in (out / "figures").glob("*.png")} == {
+        "fig1_space_time", "fig2_energetics", "fig3_scaling", "fig3_scaling_tangent",
+        "resolution"}

@@ -4,7 +4,7 @@ Plotting reads :class:`xarray.Dataset` runs (see :func:`segen.simulation.simulat
 summary rows (the dictionaries of :func:`segen.io.summary_of`) and computes no physics:
 it only selects, rescales for display (GPE terms times 1e5, ``uh = u / u0``) and
 evaluates fit objects or the exact reference curve ``M = (4/Pe) tanh(Pe/4)``
-(MODEL.md section 7).
+(the logistic limit cE = 0, ``docs/model.md`` section 9).
 
 Figures are :class:`matplotlib.figure.Figure` objects created without :mod:`pyplot`,
 so no global figure state is kept; :func:`save_figure` writes them with the Agg (PNG)
