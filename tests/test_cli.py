@@ -49,6 +49,10 @@ BAD = [
     (["run", "--cells", "abc"], "cells"),
     (["run", "--cells", "1"], "cells"),
     (["run", "--rtol", "nan"], "rtol"),
+    (["run", "--rtol", "1"], "rtol"),
+    (["run", "--rtol", "1e-20"], "[1e-13, 0.01]"),
+    (["run", "--outputs-per-decade", "0"], "outputs_per_decade"),
+    (["paper", "--cells", "1"], "n_cells"),
     (["run", "--initial", "nosuchfile"], "initial"),
     (["run", "--config", "/nonexistent.toml"], "not found"),
     (["run", "--rheology", "best"], "rheology"),
@@ -160,3 +164,19 @@ def test_failed_study_run_exits_1_after_writing_the_others(tmp_path, monkeypatch
     assert len(list((out / "runs").glob("*.nc"))) == 3
     report = (out / "report.md").read_text()
     assert "| 0.8 | 2.5 |" in report and "**Not included**: 1 run(s) failed" in report
+
+
+def test_every_run_option_has_one_flag_and_one_run_key():
+    from segen.cli import RUN_KEYS, _build_parser, run_config
+    from segen.options import RunOptions
+
+    assert sorted(RUN_KEYS.values()) == sorted(RunOptions.names())
+    sub = next(a for a in _build_parser()._actions if a.dest == "command")
+    run_dests = {a.dest for a in sub.choices["run"]._actions}
+    assert set(RUN_KEYS) <= run_dests
+    prm, opts = run_config({"run": {"cells": 30, "outputs_per_decade": 5, "rtol": 1e-7},
+                            "cell": {"mu0": 0.5}}, {"rtol": 1e-6, "size_ratio": 2.0})
+    assert (opts.n_cells, opts.outputs_per_decade, opts.rtol) == (30, 5, 1e-6)  # flag wins
+    assert (prm.cell.mu0, prm.material.size_ratio) == (0.5, 2.0)
+    with pytest.raises(ValueError, match="known: cells, initial"):
+        run_config({"run": {"n_cells": 30}}, {})

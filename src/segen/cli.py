@@ -22,6 +22,7 @@ import sys
 import tomllib
 import warnings
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -29,11 +30,23 @@ import numpy as np
 
 from . import __version__
 from .errors import InputError
+from .options import INITIAL_STATES, RunOptions, option_help
 from .parameters import REGULARISATIONS, Parameters, describe, paper_parameters
 
-__all__ = ["main", "run_config"]
+__all__ = ["main", "run_config", "RUN_KEYS"]
 
-RUN_KEYS = ("cells", "initial", "method", "rtol", "atol", "steady_tol", "t_max", "max_wall_time")
+#: How a field of RunOptions is spelled as a flag (``--cells``) and a ``[run]`` key,
+#: where that differs from the field's name.
+_SPELLING = {"n_cells": "cells"}
+#: ``[run]`` key (and flag dest) -> field of :class:`segen.options.RunOptions`: one per
+#: field, derived from the dataclass, so a new option gets its flag and key with it.
+RUN_KEYS = {_SPELLING.get(name, name): name for name in RunOptions.names()}
+#: Flags that change a physical parameter -> (group, field) of segen.parameters.
+_PARAMETER_FLAGS = {
+    "mu0": ("cell", "mu0"), "size_ratio": ("material", "size_ratio"),
+    "phi_mean": ("cell", "phi_mean"), "pressure": ("cell", "pressure"),
+    "top": ("cell", "top"), "rheology": ("rheology", "regularisation"),
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -41,14 +54,11 @@ class _Parser(argparse.ArgumentParser):
         raise InputError(f"{message} (see '{self.prog} --help')")
 
 
-def _positive_int(text: str) -> int:
+def _int(text: str) -> int:
     try:
-        v = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 2:
-        raise argparse.ArgumentTypeError(f"{v} must be at least 2")
-    return v
 
 
 def _float(text: str) -> float:
@@ -67,20 +77,24 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mu0", type=_float, help="wall friction coefficient mu0 (sets h) [1]")
     p.add_argument("--size-ratio", type=_float, help="size ratio R = d_l/d_s [1]")
     p.add_argument("--phi-mean", type=_float, help="mean small-grain concentration [1]")
-    p.add_argument("--cells", type=_positive_int, help="number of cells (default 200)")
-    p.add_argument("--initial", help="graded (default), mixed, inverse, or a .npy/.txt file "
-                   "of cell values of phi")
     p.add_argument("--pressure", choices=("constant", "lithostatic"))
     p.add_argument("--top", choices=("velocity", "stress"), help="top boundary condition")
     p.add_argument("--rheology", choices=REGULARISATIONS, help="mu(I) regularisation choice")
-    p.add_argument("--method", choices=("BandedBDF", "BDF", "Radau", "LSODA"),
-                   help="stiff integrator (default BandedBDF: scipy's BDF algorithm with "
-                   "compiled banded linear algebra)")
-    p.add_argument("--rtol", type=_float, help="relative tolerance (default 1e-8)")
-    p.add_argument("--atol", type=_float, help="absolute tolerance (default rtol/100)")
-    p.add_argument("--steady-tol", type=_float, help="accuracy wanted of the steady fields "
-                   "(default 1e-9)")
-    p.add_argument("--t-max", type=_float, help="time limit in h/u0 (default 1e8)")
+    _add_run_options(p)
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """One flag per field of :class:`segen.options.RunOptions`, typed by its metadata."""
+    for f in fields(RunOptions):
+        key = _SPELLING.get(f.name, f.name)
+        flag, meta = "--" + key.replace("_", "-"), f.metadata
+        text = option_help(f.name).replace("%", "%%")
+        if f.name == "initial":
+            p.add_argument(flag, help=text + ", or a .npy/.txt file of cell values of phi")
+        elif meta["choices"] is not None:
+            p.add_argument(flag, choices=meta["choices"], help=text)
+        else:
+            p.add_argument(flag, type=_int if meta["kind"] is int else _float, help=text)
 
 
 def _build_parser() -> _Parser:
@@ -95,7 +109,8 @@ def _build_parser() -> _Parser:
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     paper = sub.add_parser("paper", help="reproduce the paper's study (18 runs, figures, report)")
     paper.add_argument("-o", "--output", type=Path, default=Path("results"))
-    paper.add_argument("--cells", type=_positive_int, help="override the study resolution")
+    paper.add_argument("--cells", type=_int, help="override the study resolution: "
+                       + option_help("n_cells"))
     paper.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     paper.add_argument("--dask", help="run on a Dask scheduler at this address ('local' "
                        "starts a local cluster)")
@@ -120,12 +135,28 @@ def _read_toml(path: Path) -> dict[str, Any]:
 
 def run_config(
     config: dict[str, Any], overrides: dict[str, Any]
-) -> tuple[Parameters, dict[str, Any]]:
+) -> tuple[Parameters, RunOptions]:
     """Parameters and run options from a config mapping and flag overrides.
 
-    ``config`` has optional tables ``material``, ``rheology``, ``closures``, ``cell``
-    (fields of the dataclasses of :mod:`segen.parameters`) and ``run``
-    (:data:`RUN_KEYS`); ``overrides`` use flag names (``mu0``, ``size_ratio``...).
+    Parameters
+    ----------
+    config : dict
+        Optional tables ``material``, ``rheology``, ``closures``, ``cell`` (fields of
+        the dataclasses of :mod:`segen.parameters`) and ``run`` (the keys of
+        :data:`RUN_KEYS`: the fields of :class:`segen.options.RunOptions`, with
+        ``cells`` for ``n_cells``).
+    overrides : dict
+        Flag values by flag name (``mu0``, ``size_ratio``, ``cells``, ``rtol``...);
+        None means not given.
+
+    Returns
+    -------
+    (Parameters, RunOptions)
+
+    Raises
+    ------
+    InputError
+        For an unknown table or key, a wrong type or a value out of range.
     """
     unknown = set(config) - {"material", "rheology", "closures", "cell", "run"}
     if unknown:
@@ -137,57 +168,46 @@ def run_config(
     run = dict(config.get("run", {}))
     bad = set(run) - set(RUN_KEYS)
     if bad:
-        raise InputError(f"unknown [run] key(s): {', '.join(sorted(bad))}")
-    flag_to_field = {
-        "mu0": ("cell", "mu0"), "size_ratio": ("material", "size_ratio"),
-        "phi_mean": ("cell", "phi_mean"), "pressure": ("cell", "pressure"),
-        "top": ("cell", "top"), "rheology": ("rheology", "regularisation"),
-    }
+        raise InputError(f"unknown [run] key(s): {', '.join(sorted(bad))} "
+                         f"(known: {', '.join(RUN_KEYS)})")
+    options = {RUN_KEYS[k]: v for k, v in run.items()}
     for flag, value in overrides.items():
         if value is None:
             continue
-        if flag in flag_to_field:
-            g, f = flag_to_field[flag]
+        if flag in _PARAMETER_FLAGS:
+            g, f = _PARAMETER_FLAGS[flag]
             groups[g][f] = value
         elif flag in RUN_KEYS:
-            run[flag] = value
-    from .simulation import check_run_options
-
-    check_run_options({("n_cells" if k == "cells" else k): v for k, v in run.items()
-                       if not (k == "initial" and v is None)})
+            options[RUN_KEYS[flag]] = value
+    initial = options.get("initial")
+    if isinstance(initial, str) and initial not in INITIAL_STATES:
+        options["initial"] = _profile_file(initial)
+    run_options = RunOptions.from_mapping(options)
     base = paper_parameters().to_dict()
     for g, vals in groups.items():
         base[g].update(vals)
-    return Parameters.from_dict(base), run
+    return Parameters.from_dict(base), run_options
 
 
-def _initial(spec: Any, n_cells: int) -> Any:
-    if spec is None or spec in ("graded", "mixed", "inverse"):
-        return spec or "graded"
-    path = Path(str(spec))
+def _profile_file(spec: str) -> Any:
+    """The cell values of phi in a .npy or text file (RunOptions checks their number)."""
+    path = Path(spec)
     if not path.exists():
-        raise InputError(f"--initial {spec!r} is neither graded, mixed, inverse nor a file")
+        raise InputError(f"--initial {spec!r} is neither {', '.join(INITIAL_STATES)} nor a file")
     try:
         arr = np.load(path) if path.suffix == ".npy" else np.loadtxt(path)
     except (OSError, ValueError) as e:
         raise InputError(f"cannot read initial profile {str(path)!r}: {e}") from None
-    arr = np.asarray(arr, dtype=float).ravel()
-    if arr.size != n_cells:
-        raise InputError(f"initial profile has {arr.size} values, but --cells is {n_cells}")
-    return arr
+    return np.asarray(arr, dtype=float).ravel()
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .io import save, summary_of
-    from .simulation import DEFAULT_CELLS, simulate
+    from .simulation import simulate
 
     config = _read_toml(args.config) if args.config else {}
-    overrides = {k: getattr(args, k) for k in (
-        "mu0", "size_ratio", "phi_mean", "pressure", "top", "rheology", "cells", "initial",
-        "method", "rtol", "atol", "steady_tol", "t_max")}
-    prm, run = run_config(config, overrides)
-    n_cells = int(run.pop("cells", DEFAULT_CELLS))
-    initial = _initial(run.pop("initial", None), n_cells)
+    overrides = {k: getattr(args, k) for k in (*_PARAMETER_FLAGS, *RUN_KEYS)}
+    prm, options = run_config(config, overrides)
     bar = None
     progress = None
     if not (args.quiet or args.json) and sys.stderr.isatty():
@@ -200,7 +220,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"th = {t:.3g}", refresh=False)
 
     try:
-        ds = simulate(prm, n_cells=n_cells, initial=initial, progress=progress, **run)
+        ds = simulate(prm, options, progress=progress)
     finally:
         if bar is not None:
             bar.close()

@@ -49,8 +49,8 @@ from typing import Any
 
 from .errors import InputError
 from .io import atomic_write_text, load, parameters_of, save, summary_of
+from .options import RunOptions, RunSummary
 from .parameters import Parameters
-from .simulation import resolved_options
 
 __all__ = [
     "Study",
@@ -67,14 +67,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: Columns of ``summary.csv`` (one row per run).
-SUMMARY_COLUMNS = (
-    "slug", "mu0", "size_ratio", "n_cells", "h", "Pe", "Sc", "Sc_tangent", "Pe_sr", "Pe_sr_tangent",
-    "Fr", "Ri", "E_gp", "E_k", "E_k_species", "E_gp_fraction", "M", "phase_time",
-    "ke_equilibrium_time", "gpe_equilibrium_time", "budget_residual_gp", "budget_residual_k",
-    "mass_error", "wall_stress", "inertial_min", "inertial_max", "steady", "status", "t_end",
-    "t_end_s", "n_steps", "nfev", "wall_time_s", "cell_peclet",
-)
+#: Columns of ``summary.csv`` (one row per run): the file name and identity of the run,
+#: then the fields of :class:`segen.options.RunSummary` (its options included).
+SUMMARY_COLUMNS = ("slug", "run_id", *RunSummary.keys())
 
 
 class StudyError(RuntimeError):
@@ -202,24 +197,24 @@ def load_study(path: str | os.PathLike[str]) -> Study:
     unknown = set(doc) - {"study", "base", "grid"}
     if unknown:
         raise InputError(f"study file: unknown table(s) {', '.join(sorted(unknown))}")
-    from .simulation import check_run_options
-
     for table in ("study", "base"):
         if not isinstance(doc.get(table, {}), dict):
             raise InputError(f"study file: [{table}] must be a table")
     meta = dict(doc.get("study", {}))
-    options = dict(meta.pop("run", {}))
+    options = meta.pop("run", {})
     if not isinstance(options, dict):
         raise InputError("study file: [study.run] must be a table")
     if "n_cells" in options:
         raise InputError("study file: set the resolution with [study] cells, not [study.run]")
-    check_run_options(options)
-    n_cells = meta.pop("cells", 200)
-    if isinstance(n_cells, bool) or not isinstance(n_cells, int):
-        raise InputError(f"study file: cells = {n_cells!r} must be an integer")
+    n_cells = meta.pop("cells", RunOptions().n_cells)
     check = meta.pop("check_cells", None)
-    if check is not None and (isinstance(check, bool) or not isinstance(check, int)):
-        raise InputError(f"study file: check_cells = {check!r} must be an integer")
+    try:  # the same checks as every run's: RunOptions
+        RunOptions.from_mapping(options)
+        RunOptions(n_cells=n_cells)
+        if check is not None:
+            RunOptions(n_cells=check)
+    except InputError as e:
+        raise InputError(f"study file: {e} ([study] cells, check_cells or [study.run])") from None
     name = str(meta.pop("name", path.stem))
     output = meta.pop("output", None)
     description = str(meta.pop("description", ""))
@@ -288,16 +283,15 @@ def _finished(spec: RunSpec, path: Path) -> dict[str, Any] | None:
             log.warning("%s holds another run: recomputing", path)
             return None
         summary = summary_of(ds)
-        needed = (set(SUMMARY_COLUMNS) - {"slug"}) | {"outputs_per_decade"}
-        if not needed <= set(summary):
+        if not set(RunSummary.keys()) <= set(summary):
             log.warning("%s was written by an older segen: recomputing", path)
             return None
-        wanted = resolved_options(spec.options)
-        for key in ("method", "rtol", "atol", "steady_tol", "t_max", "initial",
-                    "outputs_per_decade", "max_wall_time", "stress_regularisation"):
-            if summary.get(key) != wanted[key]:
+        # every option of the run, as simulate() resolves and stores them (RunOptions)
+        wanted = RunOptions.from_mapping(dict(spec.options, n_cells=spec.n_cells))
+        for key, value in wanted.resolved().to_dict().items():
+            if summary.get(key) != value:
                 log.warning("%s was made with %s = %r, not %r: recomputing", path, key,
-                            summary.get(key), wanted[key])
+                            summary.get(key), value)
                 return None
         if summary.get("status") == "wall_time":
             return None  # cut short by a wall-clock limit: try again
@@ -449,7 +443,14 @@ def _identified(rows: list[dict[str, Any]], specs: list[RunSpec]) -> list[dict[s
 
 
 def with_cells(study: Study, cells: int) -> Study:
-    """The same study at another resolution (its check, if any, at twice it)."""
+    """The same study at another resolution (its check, if any, at twice it).
+
+    Raises
+    ------
+    InputError
+        If ``cells`` is not a valid number of cells (:class:`segen.options.RunOptions`).
+    """
+    RunOptions(n_cells=cells)
 
     def at(r: RunSpec, n: int) -> RunSpec:
         return RunSpec(r.parameters, n, r.slug.rsplit("_N=", 1)[0] + f"_N={n}", r.options,
