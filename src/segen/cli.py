@@ -346,9 +346,9 @@ def _failure_text(e: Exception) -> str:
     if isinstance(e, OSError):
         return f"error: {e} (check the path and its permissions)"
     msg = str(e).splitlines()[0] if str(e) else ""
-    return (f"the computation failed ({type(e).__name__}: {msg}); try a smaller --rtol, "
-            "another --method or more --cells; if it persists, rerun with SEGEN_TRACEBACK=1 "
-            "and report the traceback")
+    return (f"the computation failed ({type(e).__name__}: {msg}); try other run options "
+            "(a smaller rtol, another method, more cells); if it persists, rerun with "
+            "SEGEN_TRACEBACK=1 and report the traceback")
 
 
 def _one_line_warning(message: Any, category: Any, filename: str, lineno: int,

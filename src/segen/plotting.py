@@ -254,18 +254,19 @@ def energetics_figure(datasets: Sequence[xr.Dataset], *, symlog_ke: bool = True)
     for ax in (ax_a, ax_b, ax_k, ax_g):
         ax.set_xscale("log")
         ax.axhline(0.0, color="0.6", lw=0.6, zorder=0)
-    ax_a.set_xlabel(r"$\hat{t}$")
-    ax_a.set_ylabel(r"$\hat{\Psi}^{(s)}_{gps}$ and $\hat{\Psi}^{(s)}_{gpd}$  ($\times 10^{5}$)")
-    ax_a.legend(handles=[Line2D([], [], color="k", ls="-", label=r"$\hat{\Psi}^{(s)}_{gps}$"),
-                         Line2D([], [], color="k", ls="--", label=r"$\hat{\Psi}^{(s)}_{gpd}$")],
-                loc="lower left", frameon=False)
-    _panel(ax_a, "a")
-    ax_b.set_xlabel(r"$\hat{t}$")
-    ax_b.set_ylabel(r"$\hat{\Sigma}^{(s)}_{k}$ and $-\hat{\Psi}^{(s)}_{\mu}$")
-    ax_b.legend(handles=[Line2D([], [], color="k", ls="-", label=r"$\hat{\Sigma}^{(s)}_{k}$"),
-                         Line2D([], [], color="k", ls="--", label=r"$-\hat{\Psi}^{(s)}_{\mu}$")],
-                loc="center left", frameon=False)
-    _panel(ax_b, "b")
+    # solid and dashed lines of one colour per run: a legend of line styles
+    panels: tuple[tuple[Any, ...], ...] = (
+        (ax_a, r"$\hat{\Psi}^{(s)}_{gps}$", r"$\hat{\Psi}^{(s)}_{gpd}$", r"  ($\times 10^{5}$)",
+         "lower left", "a"),
+        (ax_b, r"$\hat{\Sigma}^{(s)}_{k}$", r"$-\hat{\Psi}^{(s)}_{\mu}$", "", "center left", "b"),
+    )
+    for ax, solid, dashed, unit, loc, letter in panels:
+        ax.set_xlabel(r"$\hat{t}$")
+        ax.set_ylabel(f"{solid} and {dashed}{unit}")
+        ax.legend(handles=[Line2D([], [], color="k", ls="-", label=solid),
+                           Line2D([], [], color="k", ls="--", label=dashed)],
+                  loc=loc, frameon=False)
+        _panel(ax, letter)
     if symlog_ke:
         ax_k.set_yscale("symlog", linthresh=1e-6)
         ax_k.yaxis.set_major_locator(SymmetricalLogLocator(base=100.0, linthresh=1e-6))

@@ -364,7 +364,7 @@ def _run_dask(specs: list[RunSpec], todo: list[int], folder: Path, address: str,
         from dask.distributed import Client, LocalCluster
         from dask.distributed import as_completed as das_completed
     except ImportError:
-        raise ValueError("--dask needs dask.distributed: pip install 'segen[dask]'") from None
+        raise InputError("--dask needs dask.distributed: pip install 'segen[dask]'") from None
     cluster = LocalCluster(processes=True, threads_per_worker=1) if address == "local" else None
     with Client(cluster if cluster is not None else address) as client:
         futs = {client.submit(_execute, specs[k], str(folder / f"{specs[k].slug}.nc"),
