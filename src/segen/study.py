@@ -208,13 +208,15 @@ def load_study(path: str | os.PathLike[str]) -> Study:
         raise InputError("study file: set the resolution with [study] cells, not [study.run]")
     n_cells = meta.pop("cells", RunOptions().n_cells)
     check = meta.pop("check_cells", None)
-    try:  # the same checks as every run's: RunOptions
-        RunOptions.from_mapping(options)
-        RunOptions(n_cells=n_cells)
-        if check is not None:
-            RunOptions(n_cells=check)
-    except InputError as e:
-        raise InputError(f"study file: {e} ([study] cells, check_cells or [study.run])") from None
+    # the same checks as every run's (RunOptions), the message naming the study key
+    checks = [("[study.run]", options), ("[study] cells", {"n_cells": n_cells})]
+    if check is not None:
+        checks.append(("[study] check_cells", {"n_cells": check}))
+    for where, mapping in checks:
+        try:
+            RunOptions.from_mapping(mapping)
+        except InputError as e:
+            raise InputError(f"study file {where}: {e}") from None
     name = str(meta.pop("name", path.stem))
     output = meta.pop("output", None)
     description = str(meta.pop("description", ""))
