@@ -47,6 +47,11 @@ def test_mini_study_end_to_end(tmp_path):
     assert {float(r["mu0"]) for r in rows} == {0.5, 0.8}
     report = (out / "report.md").read_text()
     assert "Resolution" in report and "Exact steady state" in report
+    # second-order finite volumes: the report's observed order is measured, and is 2
+    import re
+
+    lo, hi = map(float, re.search(r"with p = (\S+) \.\. (\S+) over the runs", report).groups())
+    assert 1.8 < lo <= hi < 2.2
     # the sign statements of Fig. 2 (mu0 = 0.8) are measured on the run shown
     assert "Psi_gps (solid, x 1e5) is negative at every output after the start;" in report
     assert "changing sign once, in 1 of 1 runs" in report

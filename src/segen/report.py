@@ -96,6 +96,19 @@ def exact_check(specs: list[RunSpec], rows: list[dict[str, Any]]) -> list[dict[s
     return out
 
 
+def _order_text(exact: list[dict[str, Any]], exact_2n: list[dict[str, Any]]) -> str:
+    """The observed order of the error in E_gp against the exact steady state, if the
+    same runs were also checked at the doubled resolution."""
+    by = {x["run_id"]: x for x in exact_2n}
+    pairs = [(abs(x["dE_gp"]), abs(by[x["run_id"]]["dE_gp"])) for x in exact
+             if x["run_id"] in by]
+    orders = [float(np.log2(a / b)) for a, b in pairs if a > 0 and b > 0]
+    if not orders:
+        return ""
+    return (f"; doubling the cells divides |E_gp - exact| by 2^p with p = "
+            f"{min(orders):.2f} .. {max(orders):.2f} over the runs (observed order)")
+
+
 def _near(a: Any, b: float) -> bool:
     return bool(np.isclose(float(a), b, rtol=1e-9, atol=0.0))
 
@@ -383,6 +396,7 @@ def write_report(result: StudyResult) -> dict[str, Any]:
     fits = study_fits(rows) if len(rows) >= 3 else {}
     res = resolution_check(rows, check_rows)
     exact = exact_check(study.runs, rows)
+    exact_check_rows = exact_check(study.check_runs, check_rows)
     # The sign statements of the paper comparison and Fig. 2 are measured on the runs.
     signs = ({r["run_id"]: _signs(load(_file(out, r))) for r in rows}
              if study.kind == "paper" else {})
@@ -436,7 +450,7 @@ def write_report(result: StudyResult) -> dict[str, Any]:
             "**Exact steady state** (segen.steady, independent of the time integration): largest "
             f"|E_gp - exact| = {max(abs(x['dE_gp']) for x in exact):.2e}, |M - exact| = "
             f"{max(abs(x['dM']) for x in exact):.2e}, |Ri/exact - 1| = "
-            f"{max(abs(x['dRi_rel']) for x in exact):.2e} (discretisation error, second order).",
+            f"{max(abs(x['dRi_rel']) for x in exact):.2e}{_order_text(exact, exact_check_rows)}.",
             "",
         ]
     md += [
