@@ -112,3 +112,12 @@ def test_unknown_names_raise_attribute_error():
     with pytest.raises(AttributeError, match="no attribute 'simulat'"):
         segen.simulat  # noqa: B018
     assert {"simulate", "open", "save", "paper_parameters", "steady_state"} <= set(dir(segen))
+
+
+def test_a_public_name_whose_module_is_missing_does_not_break_import(monkeypatch):
+    # e.g. segen.budget where its module is not installed: AttributeError, so that
+    # hasattr() and getattr(segen, name, None) work, and `import segen` never fails
+    monkeypatch.setitem(segen._EXPORTS, "extra", ("segen.no_such_module", "extra"))
+    with pytest.raises(AttributeError, match="segen.extra is not available"):
+        segen.extra  # noqa: B018
+    assert not hasattr(segen, "extra")

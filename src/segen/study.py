@@ -455,8 +455,7 @@ def with_cells(study: Study, cells: int) -> Study:
     RunOptions(n_cells=cells)
 
     def at(r: RunSpec, n: int) -> RunSpec:
-        return RunSpec(r.parameters, n, r.slug.rsplit("_N=", 1)[0] + f"_N={n}", r.options,
-                       r.values)
+        return RunSpec(r.parameters, n, _slug(r.values, n), r.options, r.values)
 
     runs = [at(r, cells) for r in study.runs]
     checks = [at(r, 2 * cells) for r in study.runs] if study.check_runs else []
