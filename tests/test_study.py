@@ -169,6 +169,14 @@ def test_paper_study_file_has_the_18_runs():
 
     assert keys == set(PAPER_RUNS)
     assert len({r.slug for r in s.runs}) == 18
+    from segen.study import with_cells
+
+    low = with_cells(s, 30)  # segen paper --cells 30: same runs, other files
+    assert [r.run_id for r in low.runs] == [r.run_id for r in s.runs]
+    assert [r.run_id for r in low.check_runs] == [r.run_id for r in s.runs]
+    assert {r.slug.rsplit("_N=")[1] for r in low.runs} == {"30"}
+    assert {r.slug.rsplit("_N=")[1] for r in low.check_runs} == {"60"}
+    assert low.runs[0].slug == "mu0=0.5_size_ratio=1.25_N=30"
 
 
 @pytest.mark.parametrize("text,word", [
