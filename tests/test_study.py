@@ -243,6 +243,9 @@ def test_sweep_of_phi_mean_pairs_each_run_with_its_own_check(tmp_path):
     assert {stem for stem, _ in report["figures"]} >= {"figures/resolution"}
     text = (tmp_path / "out" / "report.md").read_text()
     assert "Resolution** (12 -> 24 cells)" in text
+    # the runs table tells the two runs apart by their grid values
+    assert "| run (mu0 / size_ratio / phi_mean) | mu0 | R |" in text
+    assert "| 0.8/1.5/0.3 | 0.8 | 1.5 |" in text and "| 0.8/1.5/0.6 | 0.8 | 1.5 |" in text
 
 
 def test_sign_statements_follow_the_data():

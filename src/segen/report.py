@@ -429,12 +429,17 @@ def write_report(result: StudyResult) -> dict[str, Any]:
     ]
     head = ["mu0", "R", "h [mm]", "Pe", "Sc", "Pe_sr", "Fr", "Ri", "E_gp/E_me", "M",
             "phase th", "resid GPE", "resid KE", "wall [s]"]
-    md.append(_table(head, [[
+    table = [[
         _fmt(r["mu0"]), _fmt(r["size_ratio"]), _fmt(1e3 * r["h"], ".3g"), _fmt(r["Pe"]),
         _fmt(r["Sc"], ".3g"), _fmt(r["Pe_sr"], ".3g"), _fmt(r["Fr"], ".3g"), _fmt(r["Ri"], ".5g"),
         _fmt(r["E_gp_fraction"], ".4f"), _fmt(r["M"], ".5f"), _fmt(r["phase_time"], ".4g"),
         _fmt(r["budget_residual_gp"], ".1e"), _fmt(r["budget_residual_k"], ".1e"),
-        _fmt(r["wall_time_s"], ".2f")] for r in rows]))
+        _fmt(r["wall_time_s"], ".2f")] for r in rows]
+    if not set(study.grid_keys) <= {"mu0", "size_ratio"}:
+        # the grid varies more than (mu0, R): name each run by all its grid values
+        head = [f"run ({' / '.join(study.grid_keys)})", *head]
+        table = [[str(r.get("run", r["slug"])), *t] for r, t in zip(rows, table, strict=True)]
+    md.append(_table(head, table))
     md += ["", "## Checks", ""]
     if res:
         worst_ri = max(x["dRi_rel"] for x in res)
