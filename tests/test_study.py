@@ -246,6 +246,7 @@ def test_sweep_of_phi_mean_pairs_each_run_with_its_own_check(tmp_path):
     # the runs table tells the two runs apart by their grid values
     assert "| run (mu0 / size_ratio / phi_mean) | mu0 | R |" in text
     assert "| 0.8/1.5/0.3 | 0.8 | 1.5 |" in text and "| 0.8/1.5/0.6 | 0.8 | 1.5 |" in text
+    assert "Ri vs Pe_sr (too few runs for a fit)" in text  # two runs: no fit drawn
 
 
 def test_sign_statements_follow_the_data():

@@ -178,7 +178,8 @@ def _figures(study: Study, rows: list[dict[str, Any]], res: list[dict[str, Any]]
             figs.append(("figures/fig2_energetics",
                          _fig2_caption([(r, signs[r["run_id"]]) for r in fig2])))
     save_figure(scaling_figure(rows, ri_fit=fits.get("Ri_vs_Pe_sr")), fdir / "fig3_scaling")
-    figs.append(("figures/fig3_scaling", _CAPTIONS["fig3"]))
+    fitted = " with the fitted power law" if fits else " (too few runs for a fit)"
+    figs.append(("figures/fig3_scaling", _CAPTIONS["fig3"].format(fit=fitted)))
     save_figure(scaling_figure(rows, ri_fit=fits.get("Ri_vs_Pe_sr_tangent"),
                                pe_sr_key="Pe_sr_tangent"), fdir / "fig3_scaling_tangent")
     figs.append(("figures/fig3_scaling_tangent", _CAPTIONS["fig3t"]))
@@ -258,7 +259,7 @@ def _fig2_caption(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> str:
 _CAPTIONS = {
     "fig3": (
         "**Figure 3** — all runs. (a) energy partition E_gp/E_me and E_k/E_me vs Pe_sr "
-        "(secant Sc); (b) Ri vs Pe_sr with the fitted power law; (c) M vs Pe with the exact "
+        "(secant Sc); (b) Ri vs Pe_sr{fit}; (c) M vs Pe with the exact "
         "cE = 0 curve (4/Pe) tanh(Pe/4) for reference."
     ),
     "fig3t": "**Figure 3, tangent Sc** — as Figure 3 with the tangent granular viscosity in Sc.",
