@@ -243,7 +243,7 @@ def _fig2_caption(runs: list[tuple[dict[str, Any], dict[str, Any]]]) -> str:
         f"{gps}; Psi_gpd (dashed, x 1e5) is positive and then negative, changing sign once, "
         f"in {flip} of {n} runs"
         + (f" (phase time th = {_range(phase, '.3g')})" if phase else "")
-        + ". (b) Sigma_k and Psi_mu: plate work and frictional dissipation"
+        + ". (b) Sigma_k (solid) and -Psi_mu (dashed): plate work and frictional dissipation"
         + (f", balanced to 1 % from th = {_range(ke_t)}" if ke_t else "")
         + ". (c) dE_k/dt and dE_gp/dt (x 1e5)"
         + (f"; the GPE budget balances to 1 % only from th = {_range(gpe_t, '.3g')}"
