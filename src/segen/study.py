@@ -159,7 +159,14 @@ class StudyResult:
 
 
 def paper_study_path() -> Path:
-    """The study file of the paper's 18 runs, shipped with the package."""
+    """The study file of the paper's 18 runs, shipped with the package.
+
+    Returns
+    -------
+    pathlib.Path
+        ``segen/studies/paper.toml``: mu0 x R = {0.5, 0.8} x {1.25 .. 2.5} and
+        {0.4, 1.2, 1.6} x {1.25, 2.5}, phibar = 0.5 (the paper, section 4).
+    """
     return Path(str(resources.files("segen") / "studies" / "paper.toml"))
 
 
@@ -379,7 +386,21 @@ def _run_dask(specs: list[RunSpec], todo: list[int], folder: Path, address: str,
 
 
 def write_summary_csv(rows: list[dict[str, Any]], path: str | os.PathLike[str]) -> Path:
-    """``summary.csv``: one row per run, columns :data:`SUMMARY_COLUMNS`."""
+    """Write ``summary.csv`` atomically: one row per run, columns :data:`SUMMARY_COLUMNS`.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Run summaries (units as in :class:`segen.options.RunSummary`); missing values
+        and None are written as empty cells, other keys are left out.
+    path : str or path-like
+        The file.
+
+    Returns
+    -------
+    pathlib.Path
+        The path written.
+    """
     import io as _io
 
     buf = _io.StringIO()
