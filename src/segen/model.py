@@ -260,8 +260,7 @@ class ShearCell:
         rho_bulk = m.grain_density * m.solids_fraction
         z = self.grid.faces
         self.pressure = pressure_profile(parameters, z / self.depth)
-        self.pressure_cells = np.interp(self.grid.centres, z, self.pressure)
-        # th-rate prefactors: duh/dth = a_u div(tau), dphi/dth = a_phi div(F).
+        # th-rate prefactors: duh/dth = a_u div(tau), dphi/dth = -a_phi div(J).
         self.a_u = self.depth / (c.u0**2 * rho_bulk)
         self.a_phi = self.depth / c.u0
         self._sqrt_p_rho = np.sqrt(self.pressure / m.grain_density)
