@@ -139,7 +139,9 @@ def rate_vector(model: ShearCell, y: FloatArray) -> FloatArray:
     * ``Sigma_ks = Pi phi_{N-1} uh_wall tau_N / p0``;
       ``Psi_mus = Pi sum_k tau_k Delta(phi uh)_k / p0``
     """
-    return np.array(budget_terms(model, y))
+    prm = model.parameters
+    return _rate_array_kernel(np.asarray(y, dtype=np.float64), model.kernel_fields,
+                              froude(prm) ** 2, stress_number(prm), prm.cell.p0)
 
 
 def budget_terms(model: ShearCell, y: FloatArray) -> BudgetTerms:
@@ -190,6 +192,20 @@ def _rate_kernel(y, k_in, Fr2, Pi, p0):
         Sigma_ks=Pi * y[2 * N - 1] * u_wall * tau[N] / p0,
         Psi_mus=Pi * psi_mus,
     )
+
+
+@njit(cache=True)
+def _rate_array_kernel(y, k_in, Fr2, Pi, p0):
+    """:func:`_rate_kernel` as an array in the order of :data:`RATES`.
+
+    The array is filled in compiled code: the integrator calls this at every step,
+    and building a named tuple in Python first costs a few microseconds a call.
+    """
+    terms = _rate_kernel(y, k_in, Fr2, Pi, p0)
+    out = np.empty(len(terms))
+    for i, value in enumerate(terms):
+        out[i] = value
+    return out
 
 
 def rates(model: ShearCell, y: FloatArray) -> dict[str, float]:
