@@ -32,6 +32,7 @@ from numba import njit, types
 from numba.extending import overload
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
 from .grid import Grid
 from .options import INITIAL_STATES
 from .parameters import Parameters
@@ -245,7 +246,7 @@ class ShearCell:
         stress_regularisation: float = STRESS_I_REG,
     ) -> None:
         if not stress_regularisation >= 0.0:
-            raise ValueError(
+            raise InputError(
                 f"stress_regularisation = {stress_regularisation!r} must be >= 0"
             )
         self.stress_regularisation = float(stress_regularisation)
@@ -260,8 +261,7 @@ class ShearCell:
         rho_bulk = m.grain_density * m.solids_fraction
         z = self.grid.faces
         self.pressure = pressure_profile(parameters, z / self.depth)
-        self.pressure_cells = np.interp(self.grid.centres, z, self.pressure)
-        # th-rate prefactors: duh/dth = a_u div(tau), dphi/dth = a_phi div(F).
+        # th-rate prefactors: duh/dth = a_u div(tau), dphi/dth = -a_phi div(J).
         self.a_u = self.depth / (c.u0**2 * rho_bulk)
         self.a_phi = self.depth / c.u0
         self._sqrt_p_rho = np.sqrt(self.pressure / m.grain_density)
@@ -316,7 +316,7 @@ class ShearCell:
         """
         pbar = self.parameters.cell.phi_mean if phi_mean is None else float(phi_mean)
         if not 0.0 < pbar < 1.0:
-            raise ValueError(f"phi_mean = {pbar!r} is outside the allowed range (0, 1)")
+            raise InputError(f"phi_mean = {pbar!r} is outside the allowed range (0, 1)")
         zh = self.grid.centres / self.depth
         unit = Grid(self.n_cells, 1.0)
         if isinstance(kind, str):
@@ -327,18 +327,18 @@ class ShearCell:
             elif kind == "mixed":
                 phi = np.full(self.n_cells, pbar)
             else:
-                raise ValueError(
+                raise InputError(
                     f"initial state {kind!r} is not one of {', '.join(INITIAL_STATES)}, "
                     "an array of cell values or a function of zh"
                 )
         else:
             phi = np.asarray(kind(zh) if callable(kind) else kind, dtype=float)
             if phi.shape != (self.n_cells,):
-                raise ValueError(
+                raise InputError(
                     f"initial profile has shape {phi.shape}, expected ({self.n_cells},)"
                 )
             if not np.all(np.isfinite(phi)) or phi.min() < 0.0 or phi.max() > 1.0:
-                raise ValueError("initial profile must be finite and within [0, 1]")
+                raise InputError("initial profile must be finite and within [0, 1]")
         return self.join(np.zeros(self.n_cells), phi)
 
     # --- face quantities ----------------------------------------------------------

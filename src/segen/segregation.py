@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit, vectorize
 from numpy.typing import ArrayLike, NDArray
 
+from .errors import InputError
 from .parameters import Parameters
 from .rheology import on_arrays
 
@@ -388,7 +389,7 @@ def law_constants(kind: str, name: str, parameters: Parameters) -> tuple[int, Fl
     try:
         code, constants = _LAWS[kind, name]
     except KeyError:
-        raise ValueError(f"unknown {kind} law {name!r}") from None
+        raise InputError(f"unknown {kind} law {name!r}") from None
     return code, constants(parameters)
 
 
