@@ -187,9 +187,11 @@ def test_agrees_with_the_framework_module_on_walled_grids():
 
 # --- segen run files ----------------------------------------------------------------------
 
-@pytest.fixture(scope="module", params=["constant", "lithostatic"])
+@pytest.fixture(scope="module", params=["constant", "lithostatic", "constant closures"])
 def run_file(request):
-    prm = paper_parameters(0.5, 2.0).with_(pressure=request.param)
+    prm = paper_parameters(0.5, 2.0).with_(pressure=request.param.split()[0])
+    if request.param == "constant closures":  # the closures dispatched by name
+        prm = prm.with_(segregation_velocity="constant", diffusivity="constant")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return simulate(prm, n_cells=24, t_max=3e3)
