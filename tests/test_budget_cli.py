@@ -157,6 +157,14 @@ def _periodic_nonuniform(ds):
     return ds
 
 
+def _repeated_seam(ds):
+    x = np.linspace(0.0, 0.1, 9)  # includes x = L, the same point as x = 0
+    ds = ds.expand_dims(x=x).assign_coords(x=("x", x, {"units": "m"}))
+    ds["u"] = ds.u * (1 + 0.1 * np.cos(2 * np.pi * ds.x / 0.1))
+    ds.attrs["periodic"] = "x"
+    return ds
+
+
 def _zero_pressure(ds):
     return _set("p", np.zeros(ds.sizes["z"]))(ds)
 
@@ -219,6 +227,7 @@ BAD = [
     ("periodic along z", _attr("periodic", "z"),
      "attribute periodic: 'z' is not a horizontal direction"),
     ("periodic non-uniform", _periodic_nonuniform, "x: a periodic direction must be uniformly"),
+    ("periodic seam repeated", _repeated_seam, "x: the fields at the last point repeat"),
     ("two times", _two_times, "time: needs 1 time"),
     ("bad cell bounds", _bad_bounds, "z_bounds: cells must be contiguous"),
     ("cells with a walled x", _cells_walled_x, "x: finite-volume data (z_bounds) need "

@@ -410,6 +410,8 @@ def validate(ds: xr.Dataset) -> FieldData:
     for n in SCHEMA:
         if n in ds.data_vars and not n.endswith(("_zmin", "_zmax")):
             fields[n] = _array(ds, n, dims, shape)
+    for d in periodic:
+        _check_no_repeated_seam(d, fields)
     if "solids_fraction" not in fields:
         if phi_attr is None:
             raise _fail("solids_fraction", "missing: neither a field nor a global attribute")
@@ -471,6 +473,23 @@ def validate(ds: xr.Dataset) -> FieldData:
     prm = _parameters(ds, rho, g, phi_attr, d_s, d_l)
     return FieldData(coords, t, zb, periodic, fields, walls, rho, g, prm, sizes,
                      0.0 if i_reg is None else i_reg, {"dims": dims})
+
+
+def _check_no_repeated_seam(d: str, fields: Mapping[str, FloatArray]) -> None:
+    """A periodic axis lists each point once; a last point equal to the first is the
+    most common mistake (it would be counted twice in the period ``n dx``)."""
+    ax = {"x": 1, "y": 2}[d]
+    repeats, varies = True, False
+    for n in ("phi_s", "u", "w"):
+        a = fields[n]
+        first, last = np.take(a, 0, axis=ax), np.take(a, -1, axis=ax)
+        scale = float(np.max(np.abs(a))) or 1.0
+        repeats &= bool(np.allclose(first, last, rtol=0.0, atol=1e-12 * scale))
+        varies |= not bool(np.allclose(a, np.take(a, [0], axis=ax), rtol=0.0,
+                                       atol=1e-12 * scale))
+    if repeats and varies:
+        raise _fail(d, "the fields at the last point repeat the first: a periodic axis "
+                    "lists each point once (period n dx); drop the last point")
 
 
 def _stress_needed(coords: Mapping[str, object], has_v: bool) -> list[str]:
