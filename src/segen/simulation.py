@@ -50,7 +50,8 @@ from .numbers import (
     time_scales,
 )
 from .parameters import Parameters
-from .solver import Integration, SignChange, integrate
+from .solver import Integration, SignChange, SteadyCriterion, integrate
+from .stepper import run_shear_cell
 
 __all__ = [
     "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS", "RUN_OPTIONS",
@@ -192,25 +193,8 @@ def simulate(
     T_u, T_phi = max(ts["momentum"], 1e-3), ts["relaxation"]
     t_min = 10.0 * T_u
 
-    checkpoints: list[tuple[float, float]] = []  # (th, max |dphi/dth|) as th doubles
-
-    def steady(t: float, y: np.ndarray, dy: np.ndarray) -> bool:
-        if t < t_min:
-            return False
-        du, dphi = np.abs(dy[0::2]).max(), np.abs(dy[1::2]).max()
-        if not checkpoints or t >= 2.0 * checkpoints[-1][0]:
-            checkpoints.append((t, dphi))
-        # The decay time measured since the last checkpoint at or before t/2, when the
-        # rate decays more slowly than T_phi says (capped at 100 T_phi).
-        T = T_phi
-        past = [c for c in checkpoints if c[0] <= 0.5 * t]
-        if past:
-            t_c, r_c = past[-1]
-            T_meas = (t - t_c) / math.log(r_c / dphi) if 0 < dphi < r_c else math.inf
-            T = max(T_phi, min(T_meas, 100.0 * T_phi))
-        return bool(
-            du * STEADY_SAFETY * T_u <= steady_tol and dphi * STEADY_SAFETY * T <= steady_tol
-        )
+    steady = SteadyCriterion((T_u, T_phi), steady_tol, t_min=t_min, safety=STEADY_SAFETY,
+                             measured_group=1, cap=100.0)
 
     def psi_gpd(t: float, y: np.ndarray) -> float:
         return float(rate_vector(model, y)[1])
@@ -218,13 +202,20 @@ def simulate(
     n_dec = max(1, int(outputs_per_decade))
     first = min(-3.0, math.log10(t_max) - 1.0)
     out_t = np.logspace(first, math.log10(t_max), int(n_dec * (math.log10(t_max) - first)) + 1)
-    res = integrate(
-        model.rhs, y0, t_max=t_max, output_times=out_t, method=method, rtol=rtol, atol=atol,
-        jac=model.jacobian, jac_banded=model.jacobian_banded, bandwidth=model.bandwidth,
-        steady=steady, integrand=lambda t, y: rate_vector(model, y),
-        sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min, component=1)],
-        max_wall_time=max_wall_time, progress=progress,
-    )
+    phase = SignChange("phase", psi_gpd, direction=-1, t_min=t_min, component=1)
+    if method == "BandedBDF":
+        # the whole run in one compiled loop (segen.stepper): the same steps as BandedBDF
+        res = run_shear_cell(model, y0, t_max=t_max, output_times=out_t, rtol=rtol, atol=atol,
+                             steady=steady, sign_change=phase, max_wall_time=max_wall_time,
+                             progress=progress)
+    else:
+        res = integrate(
+            model.rhs, y0, t_max=t_max, output_times=out_t, method=method, rtol=rtol,
+            atol=atol, jac=model.jacobian, jac_banded=model.jacobian_banded,
+            bandwidth=model.bandwidth, steady=steady.new_test(),
+            integrand=lambda t, y: rate_vector(model, y), sign_changes=[phase],
+            max_wall_time=max_wall_time, progress=progress,
+        )
     options = dict(n_cells=model.n_cells, method=method, rtol=rtol, atol=atol,
                    steady_tol=steady_tol, t_max=t_max, outputs_per_decade=outputs_per_decade,
                    max_wall_time=max_wall_time, stress_regularisation=stress_regularisation,
@@ -287,7 +278,7 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
     uh, phi = model.split(res.y)
     E = energies(model, res.y)
     dE = energy_change(model, res.y, res.y[0])
-    R = np.array([rate_vector(model, y) for y in res.y])
+    R = res.rates if res.rates is not None else np.array([rate_vector(model, y) for y in res.y])
     zc = model.grid.centres
     coords = {
         "time": ("time", t, {"units": "1", "long_name": "nondimensional time t u0/h",

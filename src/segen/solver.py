@@ -17,6 +17,7 @@ It returns an :class:`Integration` that carries its cost (``nfev``, ``njev``,
 from __future__ import annotations
 
 import logging
+import math
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ from scipy.optimize import brentq
 
 from .bdf import BandedBDF
 
-__all__ = ["integrate", "Integration", "SignChange", "SolverError", "METHODS"]
+__all__ = ["integrate", "Integration", "SignChange", "SolverError", "SteadyCriterion", "METHODS"]
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -77,6 +78,74 @@ class SignChange:
     component: int | None = None
 
 
+@dataclass(frozen=True)
+class SteadyCriterion:
+    """Stop when every group of unknowns has relaxed to ``tol`` (docs/model.md section 4).
+
+    The unknowns are interleaved in ``G = len(time_scales)`` groups (component i is in
+    group ``i mod G``). A mode relaxing with time scale T is ``T |dq/dt|`` from its
+    limit, so the test passes at the first step after ``t_min`` where, for every group
+    g, ``max_i |dy_i/dt| * safety * T_g <= tol``, the rate being the mean rate of the
+    last step. For ``measured_group`` the time scale is ``max(T_g, min(T_meas, cap
+    T_g))``, ``T_meas`` the decay time of its largest rate measured over the last
+    doubling of t (checkpoints taken each time t doubles).
+
+    Attributes
+    ----------
+    time_scales : tuple of float
+        ``T_g`` per group [same unit as t].
+    tol : float
+        Accuracy wanted of the steady unknowns [unit of y].
+    t_min : float
+        No test before this time.
+    safety : float
+        Safety factor.
+    measured_group : int or None
+        The group whose decay time is measured.
+    cap : float
+        Largest ``T_meas / T_g`` used.
+    """
+
+    time_scales: tuple[float, ...]
+    tol: float
+    t_min: float = 0.0
+    safety: float = 3.0
+    measured_group: int | None = None
+    cap: float = 100.0
+
+    def as_array(self) -> FloatArray:
+        """``[t_min, tol, safety, cap, measured group (-1: none), G, T_0, ...]`` (compiled form)."""
+        g = -1 if self.measured_group is None else int(self.measured_group)
+        return np.array([self.t_min, self.tol, self.safety, self.cap, g,
+                         len(self.time_scales), *self.time_scales], dtype=float)
+
+    def new_test(self) -> Callable[[float, FloatArray, FloatArray], bool]:
+        """A fresh ``steady(t, y, rate) -> bool`` for :func:`integrate` (it keeps checkpoints)."""
+        checkpoints: list[tuple[float, float]] = []
+        G = len(self.time_scales)
+
+        def test(t: float, y: FloatArray, dy: FloatArray) -> bool:
+            if t < self.t_min:
+                return False
+            ok = True
+            for g in range(G):
+                r = float(np.abs(dy[g::G]).max())
+                T = self.time_scales[g]
+                if g == self.measured_group:
+                    if not checkpoints or t >= 2.0 * checkpoints[-1][0]:
+                        checkpoints.append((t, r))
+                    past = [c for c in checkpoints if c[0] <= 0.5 * t]
+                    if past:
+                        t_c, r_c = past[-1]
+                        T_meas = (t - t_c) / math.log(r_c / r) if 0 < r < r_c else math.inf
+                        T = max(T, min(T_meas, self.cap * T))
+                if not r * self.safety * T <= self.tol:
+                    ok = False
+            return ok
+
+        return test
+
+
 @dataclass
 class Integration:
     """Result of :func:`integrate`.
@@ -89,6 +158,8 @@ class Integration:
     abs_integrals : cumulative integrals of their absolute values.
     status : ``"steady"``, ``"t_max"`` or ``"wall_time"``.
     crossings : located sign changes, name -> list of times.
+    rates : the integrands at ``t``, shape (len(t), m), where the integrator kept them
+        (:func:`segen.stepper.run_shear_cell`); else None.
     """
 
     t: FloatArray
@@ -105,6 +176,7 @@ class Integration:
     rtol: float
     atol: float
     crossings: dict[str, list[float]] = field(default_factory=dict)
+    rates: FloatArray | None = None
 
     @property
     def steady(self) -> bool:

@@ -1,0 +1,573 @@
+"""The shear cell's whole run in one compiled loop: BDF steps and energetics together.
+
+:func:`run_shear_cell` integrates a :class:`segen.model.ShearCell` with the algorithm
+of :class:`segen.bdf.BandedBDF` (scipy's BDF: variable order 1-5, NDF, frozen-Jacobian
+Newton), step for step, but with the step loop itself compiled: the model's compiled
+right-hand side and banded Jacobian are called from inside the loop, and so are the
+energetics (:func:`segen.energetics.rate_vector`'s kernel) for the budget quadrature,
+the output interpolation and the steady-state test. Python is touched at the start,
+at a located sign change, at the end, and (with a progress callback or a wall-clock
+limit) once per output time, never once per step.
+
+The loop has four named parts, as :func:`segen.solver.integrate` has:
+
+* **steps** (:func:`_bdf_step`): scipy's BDF step, with the banded LU and step
+  bookkeeping of :mod:`segen.bdf`;
+* **quadrature** (:func:`_quadrature`): the budget terms integrated over every step by
+  4-point Gauss-Lobatto quadrature of the dense output (exact to degree 5); the end
+  values are shared between neighbouring steps, so a step costs three evaluations;
+* **outputs** (:func:`_outputs`): the state at the requested times from the dense
+  output; the integrals up to an output time from the cubic through the four
+  quadrature nodes of its step (no new evaluation; at the step end it is the
+  Lobatto rule itself);
+* **crossings** and **stopping** (:func:`_crossing`, :func:`_steady`): a sign change of
+  a budget term between step ends is handed to Python, which locates it by root
+  finding on the dense output exactly as :func:`segen.solver.integrate` does; the
+  :class:`segen.solver.SteadyCriterion` is evaluated after every step.
+
+The result is a :class:`segen.solver.Integration`, as from :func:`segen.solver.integrate`.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+from scipy.optimize import brentq
+
+from .bdf import (
+    _ALPHA,
+    _ERROR_CONST,
+    _GAMMA,
+    MAX_FACTOR,
+    MAX_ORDER,
+    MIN_FACTOR,
+    NEWTON_MAXITER,
+    BandedBDF,
+    _dense,
+    _order_norms,
+    _predict,
+    _rms,
+    _update_D,
+    band_lu,
+    band_solve,
+    change_D,
+)
+from .energetics import _rate_kernel
+from .model import ShearCell, _jacobian_kernel, _rhs_kernel
+from .numbers import froude, stress_number
+from .solver import Integration, SignChange, SolverError, SteadyCriterion
+
+__all__ = ["run_shear_cell"]
+
+FloatArray = NDArray[np.float64]
+
+# Gauss-Lobatto nodes on [0, 1] and the weights of the 4-point rule (as segen.solver).
+_LOB_NODES = np.array([0.0, 0.5 - 0.5 / np.sqrt(5.0), 0.5 + 0.5 / np.sqrt(5.0), 1.0])
+_LOB_W = np.array([1.0, 5.0, 5.0, 1.0]) / 12.0
+
+# Float state fs: t, t_old, h_abs, t_bound, rtol, atol, newton_tol.
+_T, _T_OLD, _H, _T_BOUND, _RTOL, _ATOL, _NTOL = range(7)
+# Integer state st: order, n_equal_steps, lu_valid, nfev, njev, nlu, n_steps, finished.
+_ORDER, _NEQ, _LU_OK, _NFEV, _NJEV, _NLU, _NSTEPS, _FINISHED = range(8)
+# Return codes of _run.
+OUTPUT, STEADY, FINISHED, FAILED, CROSSING = range(5)
+
+
+# --- the model's kernels (the one place that knows their arguments) -----------------
+
+
+@njit(cache=True)
+def _f(y, kargs):
+    return _rhs_kernel(y, kargs[0], kargs[1], kargs[2], kargs[3], kargs[4], kargs[5])
+
+
+@njit(cache=True)
+def _jac(y, kargs):
+    return _jacobian_kernel(y, kargs[0], kargs[1], kargs[2], kargs[3], kargs[4], kargs[5])
+
+
+@njit(cache=True)
+def _rates(y, kargs, rargs):
+    return _rate_kernel(y, kargs[0], kargs[1], kargs[2], kargs[3], kargs[4], kargs[5],
+                        rargs[0], rargs[1], rargs[2])
+
+
+# --- steps ----------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs):
+    """Newton iterations of one BDF step (``BandedBDF._newton``, compiled)."""
+    n = y_predict.size
+    d = np.zeros(n)
+    y = y_predict.copy()
+    dy_norm_old = -1.0
+    converged = False
+    k = 0
+    tol = fs[_NTOL]
+    for k in range(NEWTON_MAXITER):
+        f = _f(y, kargs)
+        st[_NFEV] += 1
+        finite = True
+        for i in range(n):
+            if not np.isfinite(f[i]):
+                finite = False
+                break
+        if not finite:
+            break
+        dy = band_solve(ab, piv, c * f - psi - d, 3, 3)
+        dy_norm = _rms(dy, scale)
+        rate = dy_norm / dy_norm_old if dy_norm_old > 0 else -1.0
+        if rate >= 0:
+            if rate >= 1 or rate ** (NEWTON_MAXITER - k) / (1 - rate) * dy_norm > tol:
+                break
+        y += dy
+        d += dy
+        if dy_norm == 0 or (rate >= 0 and rate / (1 - rate) * dy_norm < tol):
+            converged = True
+            break
+        dy_norm_old = dy_norm
+    return converged, k + 1, y, d
+
+
+@njit(cache=True)
+def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
+    """One accepted step of ``BandedBDF.step`` (compiled). Returns False on failure.
+
+    ``D`` (difference array), ``J`` (banded Jacobian), ``LU``/``piv`` (factors of
+    ``I - c J``), ``y`` (state) and the float/int state ``fs``/``st`` are updated in
+    place; ``kargs`` are the model's kernel arguments.
+    """
+    t = fs[_T]
+    min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
+    h_abs = fs[_H]
+    order = st[_ORDER]
+    if h_abs < min_step:
+        change_D(D, order, min_step / h_abs)
+        h_abs = min_step
+        st[_NEQ] = 0
+    current_jac = False
+    rtol, atol, t_bound = fs[_RTOL], fs[_ATOL], fs[_T_BOUND]
+    while True:
+        if h_abs < min_step:
+            return False
+        t_new = t + h_abs
+        if t_new > t_bound:
+            t_new = t_bound
+            change_D(D, order, (t_new - t) / h_abs)
+            st[_NEQ] = 0
+            st[_LU_OK] = 0
+        h_abs = t_new - t
+        y_predict, psi, scale = _predict(D, order, _GAMMA, _ALPHA, atol, rtol)
+        c = h_abs / _ALPHA[order]
+        converged = False
+        n_iter = 0
+        y_new = y_predict
+        d = y_predict
+        while not converged:
+            if st[_LU_OK] == 0:
+                ab, pv = band_lu(J, c, 3, 3)
+                LU[:, :] = ab
+                piv[:] = pv
+                st[_NLU] += 1
+                st[_LU_OK] = 1
+            converged, n_iter, y_new, d = _newton(t_new, y_predict, c, psi, scale, LU, piv,
+                                                  fs, st, kargs)
+            if not converged:
+                if current_jac:
+                    break
+                J[:, :] = _jac(y_predict, kargs)
+                st[_NJEV] += 1
+                st[_LU_OK] = 0
+                current_jac = True
+        if not converged:
+            h_abs *= 0.5
+            change_D(D, order, 0.5)
+            st[_NEQ] = 0
+            st[_LU_OK] = 0
+            continue
+        safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
+        scale = atol + rtol * np.abs(y_new)
+        error_norm = _rms(_ERROR_CONST[order] * d, scale)
+        if error_norm > 1:
+            factor = max(MIN_FACTOR, safety * error_norm ** (-1.0 / (order + 1)))
+            h_abs *= factor
+            change_D(D, order, factor)
+            st[_NEQ] = 0
+        else:
+            break
+    st[_NEQ] += 1
+    st[_NSTEPS] += 1
+    fs[_T_OLD], fs[_T], fs[_H] = t, t_new, h_abs
+    y[:] = y_new
+    _update_D(D, d, order)
+    if t_new >= t_bound:
+        st[_FINISHED] = 1
+    if st[_NEQ] < order + 1:
+        return True
+    error_m, error_p = _order_norms(D, order, _ERROR_CONST, scale)
+    best, best_k = -1.0, 0
+    for k in range(3):
+        norm = (error_m, error_norm, error_p)[k]
+        fk = np.inf if norm == 0.0 else norm ** (-1.0 / (order + k))
+        if fk > best:  # first maximum, as np.argmax
+            best, best_k = fk, k
+    new_order = order + best_k - 1
+    factor = min(MAX_FACTOR, safety * best)
+    st[_ORDER] = new_order
+    fs[_H] = h_abs * factor
+    change_D(D, new_order, factor)
+    st[_NEQ] = 0
+    st[_LU_OK] = 0
+    return True
+
+
+# --- quadrature, outputs, crossings, stopping -------------------------------------------
+
+
+@njit(cache=True)
+def _dense_at(D, fs, st, t):
+    return _dense(D, fs[_T], fs[_H], st[_ORDER], t)
+
+
+@njit(cache=True)
+def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs):
+    """Budget terms at the four Lobatto nodes of the last step, and their integrals.
+
+    ``nodes[0]`` holds the previous step end on entry; on exit ``nodes`` holds the
+    values at the four nodes and ``acc``/``acc_abs`` the integrals up to the step end.
+    """
+    t_old, t_new = fs[_T_OLD], fs[_T]
+    h = t_new - t_old
+    for q in (1, 2):
+        yq = _dense_at(D, fs, st, t_old + h * _LOB_NODES[q])
+        nodes[q] = _rates(yq, kargs, rargs)
+    nodes[3] = _rates(y, kargs, rargs)
+    for i in range(acc.size):
+        s = sa = 0.0
+        for q in range(4):
+            s += _LOB_W[q] * nodes[q, i]
+            sa += _LOB_W[q] * abs(nodes[q, i])
+        acc[i] += h * s
+        acc_abs[i] += h * sa
+
+
+@njit(cache=True)
+def _cubic_weights(s):
+    """``int_0^s L_q(x) dx`` for the Lagrange cubics on the Lobatto nodes of [0, 1]."""
+    w = np.zeros(4)
+    x = _LOB_NODES
+    for q in range(4):
+        # coefficients of prod_{r != q} (x - x_r) / (x_q - x_r), integrated to s
+        poly = np.zeros(4)
+        poly[0] = 1.0
+        deg = 0
+        den = 1.0
+        for r in range(4):
+            if r == q:
+                continue
+            den *= x[q] - x[r]
+            new = np.zeros(4)
+            for k in range(deg + 1):
+                new[k + 1] += poly[k]
+                new[k] -= x[r] * poly[k]
+            poly = new
+            deg += 1
+        v = 0.0
+        for k in range(4):
+            v += poly[k] * s ** (k + 1) / (k + 1)
+        w[q] = v / den
+    return w
+
+
+@njit(cache=True)
+def _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out, abs_out,
+             rate_out, kargs, rargs):
+    """Write every output time in (t_old, t]; returns the next output index."""
+    t_old, t_new = fs[_T_OLD], fs[_T]
+    h = t_new - t_old
+    m = acc.size
+    while k_out < out_t.size and out_t[k_out] <= t_new:
+        tk = out_t[k_out]
+        yk = _dense_at(D, fs, st, tk)
+        y_out[k_out] = yk
+        rate_out[k_out] = _rates(yk, kargs, rargs)
+        w = _cubic_weights((tk - t_old) / h)
+        for i in range(m):
+            s = sa = 0.0
+            for q in range(4):
+                s += w[q] * nodes[q, i]
+                sa += w[q] * abs(nodes[q, i])
+            # acc holds the integral to t_new: subtract the part of the step after tk
+            full = sa_full = 0.0
+            for q in range(4):
+                full += _LOB_W[q] * nodes[q, i]
+                sa_full += _LOB_W[q] * abs(nodes[q, i])
+            int_out[k_out, i] = acc[i] - h * full + h * s
+            abs_out[k_out, i] = acc_abs[i] - h * sa_full + h * sa
+        k_out += 1
+    return k_out
+
+
+@njit(cache=True)
+def _crossing(fs, nodes, cross, D, st, kargs, rargs):
+    """True if the watched term changed sign over the last step (to be located).
+
+    ``cross = [component, direction, t_min, active]``.
+    """
+    if cross[3] == 0.0:
+        return False
+    comp = int(cross[0])
+    g_old, g_new = nodes[0, comp], nodes[3, comp]
+    t_old, t_new = fs[_T_OLD], fs[_T]
+    if t_new <= cross[2] or not (np.sign(g_old) * np.sign(g_new) < 0):
+        return False
+    if cross[1] != 0.0 and np.sign(g_new - g_old) != np.sign(cross[1]):
+        return False
+    a = max(t_old, cross[2])
+    ga = _rates(_dense_at(D, fs, st, a), kargs, rargs)[comp]
+    return bool(np.sign(ga) != np.sign(g_new))
+
+
+@njit(cache=True)
+def _steady(fs, y, y_old, sp, chk):
+    """The :class:`segen.solver.SteadyCriterion` on the mean rate of the last step.
+
+    ``sp = [t_min, tol, safety, cap, measured group, n_groups, T_0, T_1, ...]``;
+    ``chk = [count, t_0, r_0, t_1, r_1, ...]`` the checkpoints of the measured group.
+    """
+    t, t_old = fs[_T], fs[_T_OLD]
+    if t < sp[0]:
+        return False
+    G = int(sp[5])
+    meas = int(sp[4])
+    dt = t - t_old
+    ok = True
+    for g in range(G):
+        r = 0.0
+        for i in range(g, y.size, G):
+            v = abs((y[i] - y_old[i]) / dt)
+            if v > r:
+                r = v
+        T = sp[6 + g]
+        if g == meas:
+            n = int(chk[0])
+            if n == 0 or t >= 2.0 * chk[1 + 2 * (n - 1)]:
+                if 1 + 2 * n + 1 < chk.size:
+                    chk[1 + 2 * n] = t
+                    chk[2 + 2 * n] = r
+                    chk[0] = n + 1
+                    n += 1
+            k = -1
+            for j in range(n):
+                if chk[1 + 2 * j] <= 0.5 * t:
+                    k = j
+            if k >= 0:
+                t_c, r_c = chk[1 + 2 * k], chk[2 + 2 * k]
+                T_meas = (t - t_c) / np.log(r_c / r) if 0 < r < r_c else np.inf
+                T = max(T, min(T_meas, sp[3] * T))
+        if not (r * sp[2] * T <= sp[1]):
+            ok = False
+    return ok
+
+
+@njit(cache=True)
+def _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
+         abs_out, rate_out, cross, sp, chk, kargs, rargs, return_at_outputs):
+    """Step until an output (if asked), a crossing, steady state, the end or a failure.
+
+    Returns ``(code, k_out)`` with the codes :data:`OUTPUT`, :data:`STEADY`,
+    :data:`FINISHED`, :data:`FAILED`, :data:`CROSSING`.
+    """
+    while True:
+        y_old[:] = y
+        if not _bdf_step(D, J, LU, piv, y, fs, st, kargs):
+            return FAILED, k_out
+        nodes[0] = nodes[3]
+        _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs)
+        k_before = k_out
+        k_out = _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
+                         abs_out, rate_out, kargs, rargs)
+        if _crossing(fs, nodes, cross, D, st, kargs, rargs):
+            return CROSSING, k_out
+        if st[_FINISHED]:
+            return FINISHED, k_out
+        if _steady(fs, y, y_old, sp, chk):
+            return STEADY, k_out
+        if return_at_outputs and k_out > k_before:
+            return OUTPUT, k_out
+
+
+# --- the Python side ---------------------------------------------------------------------
+
+
+def rate_arguments(model: ShearCell) -> tuple[float, float, float]:
+    """The extra arguments of the energetics kernel: ``(Fr^2, Pi, p0)``."""
+    prm = model.parameters
+    return (froude(prm) ** 2, stress_number(prm), prm.cell.p0)
+
+
+def run_shear_cell(
+    model: ShearCell,
+    y0: FloatArray,
+    *,
+    t_max: float,
+    output_times: FloatArray,
+    rtol: float,
+    atol: float,
+    steady: SteadyCriterion | None = None,
+    sign_change: SignChange | None = None,
+    max_wall_time: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> Integration:
+    """Integrate the shear cell from ``th = 0`` until steady or ``t_max``, compiled.
+
+    Parameters
+    ----------
+    model : ShearCell
+        The discretised shear cell (its kernels are called from compiled code).
+    y0 : ndarray
+        Initial interleaved state.
+    t_max : float
+        Time limit [th].
+    output_times : ndarray
+        Times at which the state, the budget terms and their integrals are recorded
+        [th]; ``0`` and the final time are always recorded.
+    rtol, atol : float
+        Tolerances of the BDF steps (as for ``scipy.integrate.BDF``) [1].
+    steady : SteadyCriterion, optional
+        Stop test, evaluated after every step.
+    sign_change : SignChange, optional
+        A sign change of one budget term (``component`` must be set) to locate.
+    max_wall_time : float, optional
+        Wall-clock limit [s], checked at output times.
+    progress : callable, optional
+        Called with th at every output time.
+
+    Returns
+    -------
+    Integration
+        As :func:`segen.solver.integrate`, with ``rates`` (the budget terms of
+        :data:`segen.energetics.RATES` at the recorded times).
+
+    Raises
+    ------
+    SolverError
+        If a step falls below the spacing of floating-point numbers.
+    """
+    start = _time.perf_counter()
+    kargs = model.kernel_args
+    rargs = rate_arguments(model)
+    y = np.array(y0, dtype=np.float64)
+    n = y.size
+    # Initial step and Newton tolerance exactly as BandedBDF (scipy's select_initial_step).
+    init = BandedBDF(model.rhs, 0.0, y, t_max, rtol=rtol, atol=atol,
+                     jac=model.jacobian_banded, bandwidth=model.bandwidth)
+    D = init.D.copy()
+    J = np.ascontiguousarray(init.J)
+    LU = np.zeros((10, n))
+    piv = np.zeros(n)
+    fs = np.array([0.0, 0.0, init.h_abs, float(t_max), rtol, atol, init.newton_tol])
+    st = np.array([1, 0, 0, init.nfev, init.njev, 0, 0, 0], dtype=np.int64)
+    r0 = _rates(y, kargs, rargs)
+    m = r0.size
+    nodes = np.zeros((4, m))
+    nodes[3] = r0
+    acc, acc_abs = np.zeros(m), np.zeros(m)
+    out_t = np.asarray(sorted(t for t in np.asarray(output_times, float) if 0.0 < t < t_max))
+    n_out = out_t.size
+    y_out, rate_out = np.zeros((n_out, n)), np.zeros((n_out, m))
+    int_out, abs_out = np.zeros((n_out, m)), np.zeros((n_out, m))
+    if sign_change is not None and sign_change.component is None:
+        raise ValueError("run_shear_cell watches budget terms: SignChange.component is needed")
+    cross = np.zeros(4)
+    if sign_change is not None:
+        cross[:] = [sign_change.component, sign_change.direction, sign_change.t_min, 1.0]
+    sp = (np.zeros(7) if steady is None else steady.as_array())
+    if steady is None:
+        sp[0] = np.inf
+    chk = np.zeros(1 + 2 * 4096)
+    crossings: list[float] = []
+    y_old = y.copy()
+    k_out = 0
+    return_at_outputs = progress is not None or max_wall_time is not None
+    while True:
+        code, k_out = _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out,
+                           y_out, int_out, abs_out, rate_out, cross, sp, chk, kargs, rargs,
+                           return_at_outputs)
+        if code == FAILED:
+            raise SolverError(
+                f"BandedBDF failed at t = {fs[_T]:.6g} ({BandedBDF.TOO_SMALL_STEP}); try a "
+                "smaller rtol/atol, more cells, or another method (Radau, LSODA)",
+                t_reached=float(fs[_T]), reason=BandedBDF.TOO_SMALL_STEP)
+        if code == CROSSING:
+            assert sign_change is not None
+            crossings.append(_locate(D, fs, st, sign_change, kargs, rargs))
+            if sign_change.first_only:
+                cross[3] = 0.0
+            if st[_FINISHED]:
+                code = FINISHED
+            elif _steady_check(fs, y, y_old, sp, chk):
+                code = STEADY
+            else:
+                continue
+        if code == OUTPUT:
+            if progress is not None:
+                progress(float(fs[_T]))
+            if max_wall_time is not None and _time.perf_counter() - start > max_wall_time:
+                status = "wall_time"
+                break
+            continue
+        status = "steady" if code == STEADY else "t_max"
+        break
+    if progress is not None:
+        progress(float(fs[_T]))
+    t_end = float(fs[_T])
+    ts = np.concatenate([[0.0], out_t[:k_out]])
+    ys = np.concatenate([y0[None, :], y_out[:k_out]])
+    ints = np.concatenate([np.zeros((1, m)), int_out[:k_out]])
+    ints_abs = np.concatenate([np.zeros((1, m)), abs_out[:k_out]])
+    rates = np.concatenate([r0[None, :], rate_out[:k_out]])
+    if ts[-1] < t_end:
+        ts = np.append(ts, t_end)
+        ys = np.concatenate([ys, y[None, :]])
+        ints = np.concatenate([ints, acc[None, :]])
+        ints_abs = np.concatenate([ints_abs, acc_abs[None, :]])
+        rates = np.concatenate([rates, nodes[3][None, :]])
+    return Integration(
+        t=ts, y=ys, integrals=ints, abs_integrals=ints_abs, status=status,
+        nfev=int(st[_NFEV]), njev=int(st[_NJEV]), nlu=int(st[_NLU]), n_steps=int(st[_NSTEPS]),
+        wall_time=_time.perf_counter() - start, method="BandedBDF", rtol=rtol, atol=atol,
+        crossings={} if sign_change is None else {sign_change.name: crossings},
+        rates=rates,
+    )
+
+
+def _steady_check(fs: FloatArray, y: FloatArray, y_old: FloatArray, sp: FloatArray,
+                  chk: FloatArray) -> bool:
+    # After a crossing, the stop test of that step was not yet evaluated.
+    return bool(_steady(fs, y, y_old, sp, chk))
+
+
+def _locate(D: FloatArray, fs: FloatArray, st: Any, s: SignChange, kargs: tuple[Any, ...],
+            rargs: tuple[float, float, float]) -> float:
+    """Root of the watched term on the last step's dense output (as segen.solver)."""
+    comp = int(s.component)  # type: ignore[arg-type]
+    Dc = D.copy()
+    t_old, t_new = float(fs[_T_OLD]), float(fs[_T])
+
+    def g(tt: float) -> float:
+        return float(_rates(_dense(Dc, fs[_T], fs[_H], int(st[_ORDER]), tt),
+                            kargs, rargs)[comp])
+
+    a = max(t_old, s.t_min)
+    return float(brentq(g, a, t_new, xtol=1e-12 * t_new))
+
+
+# Steps run in the loop above; MAX_ORDER is re-exported for the tests' bounds.
+assert MAX_ORDER == 5
