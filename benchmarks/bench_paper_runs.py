@@ -140,9 +140,9 @@ def solve_baseline(mu0: float, R: float, N: int, rtol: float, atol: float, t_end
     y0 = baseline_initial(c, N)
     opts: dict[str, Any] = (dict(jac_sparsity=band_sparsity(N)) if method == "BDF"
                             else dict(lband=3, uband=3))
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     sol = solve_ivp(rhs, (0.0, t_end), y0, method=method, rtol=rtol, atol=atol, **opts)
-    wall = time.perf_counter() - t0
+    wall = time.process_time() - t0
     if not sol.success:
         raise SystemExit(f"baseline {method} failed for mu0 = {mu0}, R = {R}: {sol.message}")
     return wall, sol
@@ -163,10 +163,10 @@ def solve_cvode(mu0: float, R: float, N: int, rtol: float, atol: float,
     def f(t: float, y: np.ndarray, yp: np.ndarray) -> None:
         yp[:] = rhs(t, y)
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     solver = CVODE(f, method="BDF", rtol=rtol, atol=atol, linsolver="band", lband=3, uband=3)
     sol = solver.solve(np.array([0.0, t_end]), y0)
-    wall = time.perf_counter() - t0
+    wall = time.process_time() - t0
     if not sol.success:
         return None
     return wall, baseline_egp(sol.y[-1])
@@ -183,9 +183,9 @@ def segen_run(mu0: float, R: float, N: int, rtol: float, atol: float,
     from segen.simulation import simulate
 
     prm = paper_parameters(mu0, R)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     ds = simulate(prm, n_cells=N, rtol=rtol, atol=atol, t_max=t_end)
-    wall = time.perf_counter() - t0
+    wall = time.process_time() - t0
     return wall, summary_of(ds)
 
 

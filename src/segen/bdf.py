@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["BandedBDF", "band_lu", "band_solve"]
+__all__ = ["BandedBDF", "band_lu", "band_solve", "band_solve_inplace"]
 
 FloatArray = NDArray[np.float64]
 
@@ -44,8 +44,8 @@ _ERROR_CONST = _KAPPA * _GAMMA + 1.0 / np.arange(1, MAX_ORDER + 2)
 
 
 @njit(cache=True)
-def band_lu(jac_band: FloatArray, c: float, kl: int, ku: int) -> tuple[FloatArray, FloatArray]:
-    """LU factors of ``I - c J`` with partial pivoting (the LAPACK ``gbtrf`` layout).
+def band_lu(jac_band: FloatArray, c: float, kl: int, ku: int) -> tuple[FloatArray, NDArray[np.int64]]:
+    """LU factors of ``I - c J`` with partial pivoting (LAPACK ``gbtrf``, stored by column).
 
     Parameters
     ----------
@@ -58,28 +58,30 @@ def band_lu(jac_band: FloatArray, c: float, kl: int, ku: int) -> tuple[FloatArra
 
     Returns
     -------
-    (ab, piv)
-        ``ab`` of shape (2 kl + ku + 1, n) holds U (with kl extra super-diagonals for
-        fill-in) and the multipliers; ``piv`` the row interchanges.
+    (lu, piv)
+        ``lu`` of shape (n, 2 kl + ku + 1): row j holds column j of the factors,
+        ``lu[j, kl + ku + i - j]`` = entry (i, j) of U (with kl extra super-diagonals
+        for fill-in) or of the multipliers; ``piv`` the row interchanges. Column j is
+        contiguous in memory, which is what the elimination and the solves traverse.
     """
     n = jac_band.shape[1]
     ld = 2 * kl + ku + 1
-    ab = np.zeros((ld, n))
-    off = kl + ku  # row of the diagonal in ab
+    ab = np.zeros((n, ld))
+    off = kl + ku  # slot of the diagonal
     for j in range(n):
         for r in range(kl + ku + 1):
             i = j + r - ku
             if 0 <= i < n:
-                ab[kl + r, j] = -c * jac_band[r, j]
-        ab[off, j] += 1.0
+                ab[j, kl + r] = -c * jac_band[r, j]
+        ab[j, off] += 1.0
     piv = np.empty(n, dtype=np.int64)
     for j in range(n):
         km = min(kl, n - 1 - j)
         # pivot: largest |A[j + i, j]|, i = 0 .. km
         p = 0
-        big = abs(ab[off, j])
+        big = abs(ab[j, off])
         for i in range(1, km + 1):
-            v = abs(ab[off + i, j])
+            v = abs(ab[j, off + i])
             if v > big:
                 big, p = v, i
         piv[j] = j + p
@@ -88,30 +90,41 @@ def band_lu(jac_band: FloatArray, c: float, kl: int, ku: int) -> tuple[FloatArra
             for col in range(j, last + 1):  # swap rows j and j + p over the band
                 a = off + j - col
                 b = off + j + p - col
-                tmp = ab[a, col]
-                ab[a, col] = ab[b, col]
-                ab[b, col] = tmp
-        pivot = ab[off, j]
+                tmp = ab[col, a]
+                ab[col, a] = ab[col, b]
+                ab[col, b] = tmp
+        pivot = ab[j, off]
         if pivot == 0.0:
             continue  # singular; the solve will produce inf and the step is retried
+        inv = 1.0 / pivot
         for i in range(1, km + 1):
-            ab[off + i, j] /= pivot
+            ab[j, off + i] *= inv
         for col in range(j + 1, last + 1):
-            u = ab[off + j - col, col]
+            u = ab[col, off + j - col]
             if u != 0.0:
+                base = off + j - col
                 for i in range(1, km + 1):
-                    ab[off + j + i - col, col] -= ab[off + i, j] * u
-    return ab, piv.astype(np.float64)
+                    ab[col, base + i] -= ab[j, off + i] * u
+    return ab, piv
 
 
 @njit(cache=True)
-def band_solve(ab: FloatArray, piv: FloatArray, b: FloatArray, kl: int, ku: int) -> FloatArray:
+def band_solve(ab: FloatArray, piv: NDArray[np.int64], b: FloatArray, kl: int,
+               ku: int) -> FloatArray:
     """Solve ``(I - c J) x = b`` with the factors of :func:`band_lu`."""
-    n = ab.shape[1]
-    off = kl + ku
     x = b.copy()
+    band_solve_inplace(ab, piv, x, kl, ku)
+    return x
+
+
+@njit(cache=True)
+def band_solve_inplace(ab: FloatArray, piv: NDArray[np.int64], x: FloatArray, kl: int,
+                       ku: int) -> None:
+    """:func:`band_solve` overwriting the right-hand side ``x`` with the solution."""
+    n = ab.shape[0]
+    off = kl + ku
     for j in range(n):  # L y = P b
-        p = int(piv[j])
+        p = piv[j]
         if p != j:
             tmp = x[j]
             x[j] = x[p]
@@ -119,14 +132,13 @@ def band_solve(ab: FloatArray, piv: FloatArray, b: FloatArray, kl: int, ku: int)
         km = min(kl, n - 1 - j)
         xj = x[j]
         for i in range(1, km + 1):
-            x[j + i] -= ab[off + i, j] * xj
+            x[j + i] -= ab[j, off + i] * xj
     for j in range(n - 1, -1, -1):  # U x = y
-        x[j] /= ab[off, j]
+        x[j] /= ab[j, off]
         xj = x[j]
         top = max(0, j - kl - ku)
         for i in range(top, j):
-            x[i] -= ab[off + i - j, j] * xj
-    return x
+            x[i] -= ab[j, off + i - j] * xj
 
 
 # --- compiled bookkeeping of a step ---------------------------------------------------
@@ -142,7 +154,7 @@ def _rms(x: FloatArray, scale: FloatArray) -> float:
 
 
 @njit(cache=True)
-def _newton_increment(ab: FloatArray, piv: FloatArray, c: float, f: FloatArray, psi: FloatArray,
+def _newton_increment(ab: FloatArray, piv: NDArray[np.int64], c: float, f: FloatArray, psi: FloatArray,
                       d: FloatArray, scale: FloatArray, kl: int,
                       ku: int) -> tuple[FloatArray, float, bool]:
     """One Newton increment ``dy`` of the BDF system, its RMS norm, and whether f is finite."""
@@ -187,10 +199,31 @@ def _compute_R(order: int, factor: float) -> FloatArray:
 
 @njit(cache=True)
 def change_D(D: FloatArray, order: int, factor: float) -> None:
-    """Rescale the difference array in place for a step-size change by ``factor``."""
-    RU = _compute_R(order, factor) @ _compute_R(order, 1.0)
-    new = RU.T @ D[: order + 1]
-    D[: order + 1] = new
+    """Rescale the difference array in place for a step-size change by ``factor``.
+
+    ``D[:order+1] = (R(factor) U)^T D[:order+1]`` as scipy's ``change_D``; the small
+    products are written as loops (a BLAS call here would wake BLAS's threads, which
+    then spin on the other core).
+    """
+    R = _compute_R(order, factor)
+    U = _compute_R(order, 1.0)
+    k = order + 1
+    RU = np.zeros((k, k))
+    for i in range(k):
+        for j in range(k):
+            s = 0.0
+            for m in range(k):
+                s += R[i, m] * U[m, j]
+            RU[i, j] = s
+    n = D.shape[1]
+    new = np.zeros((k, n))
+    for j in range(k):  # new[j] = sum_i RU[i, j] D[i]
+        for i in range(k):
+            w = RU[i, j]
+            if w != 0.0:
+                for c in range(n):
+                    new[j, c] += w * D[i, c]
+    D[:k] = new
 
 
 @njit(cache=True)
@@ -276,7 +309,7 @@ class BandedBDF:
         self.h_abs = float(first_step) if first_step is not None else self._initial_step(f)
         self.newton_tol = max(10 * np.finfo(float).eps / self.rtol, min(0.03, self.rtol**0.5))
         self.J = self.jac(self.t, self.y)
-        self.LU: tuple[FloatArray, FloatArray] | None = None
+        self.LU: tuple[FloatArray, NDArray[np.int64]] | None = None
         self.D = np.zeros((MAX_ORDER + 3, self.n))
         self.D[0] = self.y
         self.D[1] = f * self.h_abs
@@ -305,7 +338,7 @@ class BandedBDF:
             (0.01 / max(d1, d2)) ** 0.5
         return float(min(100 * h0, h1, interval))
 
-    def _lu(self, c: float) -> tuple[FloatArray, FloatArray]:
+    def _lu(self, c: float) -> tuple[FloatArray, NDArray[np.int64]]:
         self.nlu += 1
         return band_lu(self.J, c, self.kl, self.ku)
 

@@ -55,6 +55,17 @@ STRESS_I_REG = 1e-10
 INITIAL_STATES = ("graded", "mixed", "inverse")
 
 
+#: Length of the constant tuples of the closure laws in :class:`KernelInputs`.
+LAW_CONSTANTS = 6
+
+
+def _padded(constants: FloatArray) -> tuple[float, ...]:
+    c = [float(x) for x in constants]
+    if len(c) > LAW_CONSTANTS:
+        raise ValueError(f"a closure law has {len(c)} constants; at most {LAW_CONSTANTS}")
+    return tuple(c + [0.0] * (LAW_CONSTANTS - len(c)))
+
+
 class KernelInputs(NamedTuple):
     """Everything the compiled kernels need besides the state, by name (SI units).
 
@@ -93,8 +104,10 @@ class KernelInputs(NamedTuple):
         :func:`segen.rheology.friction_constants`.
     velocity_code, diffusivity_code : int
         Codes of the closure laws (:func:`segen.segregation.law_constants`).
-    velocity_constants, diffusivity_constants : ndarray
-        Constants of those laws.
+    velocity_constants, diffusivity_constants : tuple of float
+        Constants of those laws, padded with zeros to :data:`LAW_CONSTANTS` entries
+        (a tuple, not an array: the compiled loop then keeps them in registers instead
+        of reloading them from memory at every face, which halves its cost).
     """
 
     velocity_top: bool
@@ -111,9 +124,9 @@ class KernelInputs(NamedTuple):
     sqrt_p_rho: FloatArray
     friction: tuple[float, ...]
     velocity_code: int
-    velocity_constants: FloatArray
+    velocity_constants: tuple[float, ...]
     diffusivity_code: int
-    diffusivity_constants: FloatArray
+    diffusivity_constants: tuple[float, ...]
 
 
 class FaceQuantities(NamedTuple):
@@ -233,8 +246,8 @@ class ShearCell:
             a_phi=self.a_phi, d_large=m.d_large, size_ratio=m.size_ratio, chi_mu=m.chi_mu,
             pressure=self.pressure, sqrt_p_rho=self._sqrt_p_rho,
             friction=tuple(float(x) for x in friction_constants(parameters.rheology)),
-            velocity_code=int(vcode), velocity_constants=vconst,
-            diffusivity_code=int(dcode), diffusivity_constants=dconst,
+            velocity_code=int(vcode), velocity_constants=_padded(vconst),
+            diffusivity_code=int(dcode), diffusivity_constants=_padded(dconst),
         )
 
     # --- state --------------------------------------------------------------------

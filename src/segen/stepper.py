@@ -54,7 +54,7 @@ from .bdf import (
     _rms,
     _update_D,
     band_lu,
-    band_solve,
+    band_solve_inplace,
     change_D,
 )
 from .energetics import _rate_kernel
@@ -83,29 +83,32 @@ OUTPUT, STEADY, FINISHED, FAILED, CROSSING = range(5)
 
 @njit(cache=True)
 def _f(y, kargs):
-    return _rhs_kernel(y, kargs[0], kargs[1], kargs[2], kargs[3], kargs[4], kargs[5])
+    return _rhs_kernel(y, kargs)
 
 
 @njit(cache=True)
 def _jac(y, kargs):
-    return _jacobian_kernel(y, kargs[0], kargs[1], kargs[2], kargs[3], kargs[4], kargs[5])
+    return _jacobian_kernel(y, kargs)
 
 
 @njit(cache=True)
 def _rates(y, kargs, rargs):
-    return _rate_kernel(y, kargs[0], kargs[1], kargs[2], kargs[3], kargs[4], kargs[5],
-                        rargs[0], rargs[1], rargs[2])
+    return _rate_kernel(y, kargs, rargs[0], rargs[1], rargs[2])
 
 
 # --- steps ----------------------------------------------------------------------------
 
 
 @njit(cache=True)
-def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs):
-    """Newton iterations of one BDF step (``BandedBDF._newton``, compiled)."""
+def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
+    """Newton iterations of one BDF step (``BandedBDF._newton``, compiled).
+
+    The iterate and the accumulated correction are written into ``y`` and ``d``.
+    """
     n = y_predict.size
-    d = np.zeros(n)
-    y = y_predict.copy()
+    y[:] = y_predict
+    d[:] = 0.0
+    dy = np.empty(n)
     dy_norm_old = -1.0
     converged = False
     k = 0
@@ -115,24 +118,31 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs):
         st[_NFEV] += 1
         finite = True
         for i in range(n):
-            if not np.isfinite(f[i]):
+            v = f[i]
+            if not np.isfinite(v):
                 finite = False
                 break
+            dy[i] = c * v - psi[i] - d[i]
         if not finite:
             break
-        dy = band_solve(ab, piv, c * f - psi - d, 3, 3)
-        dy_norm = _rms(dy, scale)
+        band_solve_inplace(ab, piv, dy, 3, 3)
+        s = 0.0
+        for i in range(n):
+            v = dy[i] / scale[i]
+            s += v * v
+        dy_norm = np.sqrt(s / n)
         rate = dy_norm / dy_norm_old if dy_norm_old > 0 else -1.0
         if rate >= 0:
             if rate >= 1 or rate ** (NEWTON_MAXITER - k) / (1 - rate) * dy_norm > tol:
                 break
-        y += dy
-        d += dy
+        for i in range(n):
+            y[i] += dy[i]
+            d[i] += dy[i]
         if dy_norm == 0 or (rate >= 0 and rate / (1 - rate) * dy_norm < tol):
             converged = True
             break
         dy_norm_old = dy_norm
-    return converged, k + 1, y, d
+    return converged, k + 1
 
 
 @njit(cache=True)
@@ -153,6 +163,8 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
         st[_NEQ] = 0
     current_jac = False
     rtol, atol, t_bound = fs[_RTOL], fs[_ATOL], fs[_T_BOUND]
+    y_new = np.empty(y.size)
+    d = np.empty(y.size)
     while True:
         if h_abs < min_step:
             return False
@@ -167,8 +179,6 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
         c = h_abs / _ALPHA[order]
         converged = False
         n_iter = 0
-        y_new = y_predict
-        d = y_predict
         while not converged:
             if st[_LU_OK] == 0:
                 ab, pv = band_lu(J, c, 3, 3)
@@ -176,8 +186,8 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
                 piv[:] = pv
                 st[_NLU] += 1
                 st[_LU_OK] = 1
-            converged, n_iter, y_new, d = _newton(t_new, y_predict, c, psi, scale, LU, piv,
-                                                  fs, st, kargs)
+            converged, n_iter = _newton(t_new, y_predict, c, psi, scale, LU, piv, fs, st,
+                                        kargs, y_new, d)
             if not converged:
                 if current_jac:
                     break
@@ -244,13 +254,14 @@ def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs):
     """
     t_old, t_new = fs[_T_OLD], fs[_T]
     h = t_new - t_old
-    for q in (1, 2):
+    Q = _LOB_NODES.size
+    for q in range(1, Q - 1):
         yq = _dense_at(D, fs, st, t_old + h * _LOB_NODES[q])
         nodes[q] = _rates(yq, kargs, rargs)
-    nodes[3] = _rates(y, kargs, rargs)
+    nodes[Q - 1] = _rates(y, kargs, rargs)
     for i in range(acc.size):
         s = sa = 0.0
-        for q in range(4):
+        for q in range(Q):
             s += _LOB_W[q] * nodes[q, i]
             sa += _LOB_W[q] * abs(nodes[q, i])
         acc[i] += h * s
@@ -260,26 +271,27 @@ def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs):
 @njit(cache=True)
 def _cubic_weights(s):
     """``int_0^s L_q(x) dx`` for the Lagrange cubics on the Lobatto nodes of [0, 1]."""
-    w = np.zeros(4)
     x = _LOB_NODES
-    for q in range(4):
+    Q = x.size
+    w = np.zeros(Q)
+    for q in range(Q):
         # coefficients of prod_{r != q} (x - x_r) / (x_q - x_r), integrated to s
-        poly = np.zeros(4)
+        poly = np.zeros(Q)
         poly[0] = 1.0
         deg = 0
         den = 1.0
-        for r in range(4):
+        for r in range(Q):
             if r == q:
                 continue
             den *= x[q] - x[r]
-            new = np.zeros(4)
+            new = np.zeros(Q)
             for k in range(deg + 1):
                 new[k + 1] += poly[k]
                 new[k] -= x[r] * poly[k]
             poly = new
             deg += 1
         v = 0.0
-        for k in range(4):
+        for k in range(Q):
             v += poly[k] * s ** (k + 1) / (k + 1)
         w[q] = v / den
     return w
@@ -300,12 +312,12 @@ def _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out, abs_o
         w = _cubic_weights((tk - t_old) / h)
         for i in range(m):
             s = sa = 0.0
-            for q in range(4):
+            for q in range(w.size):
                 s += w[q] * nodes[q, i]
                 sa += w[q] * abs(nodes[q, i])
             # acc holds the integral to t_new: subtract the part of the step after tk
             full = sa_full = 0.0
-            for q in range(4):
+            for q in range(w.size):
                 full += _LOB_W[q] * nodes[q, i]
                 sa_full += _LOB_W[q] * abs(nodes[q, i])
             int_out[k_out, i] = acc[i] - h * full + h * s
@@ -323,7 +335,7 @@ def _crossing(fs, nodes, cross, D, st, kargs, rargs):
     if cross[3] == 0.0:
         return False
     comp = int(cross[0])
-    g_old, g_new = nodes[0, comp], nodes[3, comp]
+    g_old, g_new = nodes[0, comp], nodes[_LOB_NODES.size - 1, comp]
     t_old, t_new = fs[_T_OLD], fs[_T]
     if t_new <= cross[2] or not (np.sign(g_old) * np.sign(g_new) < 0):
         return False
@@ -388,7 +400,7 @@ def _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out, y_o
         y_old[:] = y
         if not _bdf_step(D, J, LU, piv, y, fs, st, kargs):
             return FAILED, k_out
-        nodes[0] = nodes[3]
+        nodes[0] = nodes[_LOB_NODES.size - 1]
         _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs)
         k_before = k_out
         k_out = _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
@@ -461,7 +473,7 @@ def run_shear_cell(
         If a step falls below the spacing of floating-point numbers.
     """
     start = _time.perf_counter()
-    kargs = model.kernel_args
+    kargs = model.kernel_inputs
     rargs = rate_arguments(model)
     y = np.array(y0, dtype=np.float64)
     n = y.size
@@ -470,14 +482,14 @@ def run_shear_cell(
                      jac=model.jacobian_banded, bandwidth=model.bandwidth)
     D = init.D.copy()
     J = np.ascontiguousarray(init.J)
-    LU = np.zeros((10, n))
-    piv = np.zeros(n)
+    LU = np.zeros((n, 10))
+    piv = np.zeros(n, dtype=np.int64)
     fs = np.array([0.0, 0.0, init.h_abs, float(t_max), rtol, atol, init.newton_tol])
     st = np.array([1, 0, 0, init.nfev, init.njev, 0, 0, 0], dtype=np.int64)
     r0 = _rates(y, kargs, rargs)
     m = r0.size
-    nodes = np.zeros((4, m))
-    nodes[3] = r0
+    nodes = np.zeros((_LOB_NODES.size, m))
+    nodes[-1] = r0
     acc, acc_abs = np.zeros(m), np.zeros(m)
     out_t = np.asarray(sorted(t for t in np.asarray(output_times, float) if 0.0 < t < t_max))
     n_out = out_t.size
@@ -538,7 +550,7 @@ def run_shear_cell(
         ys = np.concatenate([ys, y[None, :]])
         ints = np.concatenate([ints, acc[None, :]])
         ints_abs = np.concatenate([ints_abs, acc_abs[None, :]])
-        rates = np.concatenate([rates, nodes[3][None, :]])
+        rates = np.concatenate([rates, nodes[-1][None, :]])
     return Integration(
         t=ts, y=ys, integrals=ints, abs_integrals=ints_abs, status=status,
         nfev=int(st[_NFEV]), njev=int(st[_NJEV]), nlu=int(st[_NLU]), n_steps=int(st[_NSTEPS]),
