@@ -1,0 +1,87 @@
+"""The compiled run loop against the Python driver with BandedBDF, and its quadrature."""
+
+import numpy as np
+import pytest
+
+from segen.energetics import rate_vector
+from segen.model import ShearCell
+from segen.parameters import paper_parameters
+from segen.simulation import simulate
+from segen.solver import SignChange, SteadyCriterion, integrate
+from segen.stepper import _LOB_NODES, _LOB_W, _cubic_weights, run_shear_cell
+
+
+def _both(mu0, R, n_cells, rtol, t_max, steady_tol=1e-9):
+    model = ShearCell(paper_parameters(mu0, R), n_cells)
+    y0 = model.initial_state()
+    crit = SteadyCriterion((0.05, 2.0e3), steady_tol, t_min=0.5, measured_group=1)
+    out_t = np.logspace(-3, np.log10(t_max), 40)
+    phase = SignChange("phase", lambda t, y: float(rate_vector(model, y)[1]), direction=-1,
+                       t_min=0.5, component=1)
+    fast = run_shear_cell(model, y0, t_max=t_max, output_times=out_t, rtol=rtol,
+                          atol=rtol / 100, steady=crit, sign_change=phase)
+    slow = integrate(model.rhs, y0, t_max=t_max, output_times=out_t, method="BandedBDF",
+                     rtol=rtol, atol=rtol / 100, jac_banded=model.jacobian_banded,
+                     bandwidth=model.bandwidth, steady=crit.new_test(),
+                     integrand=lambda t, y: rate_vector(model, y), sign_changes=[phase])
+    return model, fast, slow
+
+
+def test_compiled_loop_takes_the_steps_of_banded_bdf():
+    # The same algorithm with the same linear algebra: the same steps and evaluations.
+    # Only the last bits of pow() differ (numpy's and LLVM's) in the step-size factors;
+    # over ~700 steps that moves the end time by ~1e-7 relative.
+    model, fast, slow = _both(0.4, 1.25, 60, 1e-6, 1e6)
+    assert fast.status == slow.status == "steady"
+    assert (fast.n_steps, fast.nfev, fast.njev, fast.nlu) == (
+        slow.n_steps, slow.nfev, slow.njev, slow.nlu)
+    np.testing.assert_array_equal(fast.t[:-1], slow.t[:-1])  # the requested outputs
+    assert fast.t[-1] == pytest.approx(slow.t[-1], rel=1e-6)
+    np.testing.assert_allclose(fast.y, slow.y, rtol=1e-6, atol=1e-9)
+    # the step-end integrals are the same Lobatto rule; at output times the compiled loop
+    # integrates the cubic through the step's nodes, the driver uses 3-point Gauss on
+    # the partial step: both fifth-order, so they agree to far below the budget residual
+    scale = slow.abs_integrals[-1]
+    assert np.all(np.abs(fast.integrals[:-1] - slow.integrals[:-1]) <= 1e-8 * scale)
+    np.testing.assert_allclose(fast.integrals[-1], slow.integrals[-1], rtol=1e-6)  # end time
+    assert fast.crossings["phase"] == pytest.approx(slow.crossings["phase"], rel=1e-8)
+    assert len(fast.crossings["phase"]) == 1
+    # the budget terms kept at the outputs are those of the recorded states
+    np.testing.assert_allclose(fast.rates, [rate_vector(model, y) for y in fast.y],
+                               rtol=1e-13, atol=1e-300)
+
+
+def test_runs_that_end_at_t_max_end_there():
+    _, fast, slow = _both(0.8, 2.5, 40, 1e-5, 50.0)
+    assert fast.status == slow.status == "t_max"
+    assert fast.t[-1] == slow.t[-1] == 50.0
+    assert fast.n_steps == slow.n_steps
+
+
+def test_output_weights_integrate_cubics_exactly():
+    np.testing.assert_allclose(_cubic_weights(1.0), _LOB_W, rtol=1e-14)
+    for s in (0.0, 0.3, 0.77, 1.0):
+        w = _cubic_weights(s)
+        for k in range(4):
+            assert w @ _LOB_NODES**k == pytest.approx(s ** (k + 1) / (k + 1), abs=1e-15)
+
+
+def test_simulate_uses_the_compiled_loop_and_other_methods_remain():
+    prm = paper_parameters(0.4, 1.25)
+    a = simulate(prm, n_cells=40, rtol=1e-5, t_max=100.0)
+    b = simulate(prm, n_cells=40, rtol=1e-5, t_max=100.0, method="BDF")
+    sa, sb = (eval(d.attrs["solver"].replace("null", "None")) for d in (a, b))
+    assert sa["method"] == "BandedBDF" and sb["method"] == "BDF"
+    assert sa["n_steps"] == sb["n_steps"]  # scipy's BDF, step for step
+    np.testing.assert_allclose(a["phi"].values[-1], b["phi"].values[-1], rtol=1e-7)
+
+
+def test_progress_and_wall_time_limit():
+    seen = []
+    ds = simulate(paper_parameters(0.8, 2.5), n_cells=40, rtol=1e-5, t_max=1e3,
+                  progress=seen.append)
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(float(ds.time[-1]))
+    ds = simulate(paper_parameters(0.8, 2.5), n_cells=40, rtol=1e-5, t_max=1e6,
+                  max_wall_time=0.0)
+    assert '"status": "wall_time"' in ds.attrs["summary"]
+    assert float(ds.time[-1]) < 1.0
