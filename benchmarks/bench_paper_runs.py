@@ -11,15 +11,18 @@ graded start at rest to ``th = t_end``.
 segen is timed through its public path, :func:`segen.simulation.simulate`, with
 everything ``segen run`` computes: the energetics quadrature on every step, the
 phase-time root finding, the steady-state test and the ``xarray.Dataset``. It stops
-at its steady criterion (``steady_tol`` 1e-9) or at ``t_end``, whichever comes first.
+at its steady criterion (``steady_tol`` 1e-9) or at the baseline's end time, whichever
+comes first.
 
 Both are checked against the semi-analytic steady state
 (:func:`segen.steady.steady_state`): ``|E_gp - E_gp exact|`` must be below 1e-4.
 Optional columns: scipy's LSODA with ``lband``/``uband`` on the baseline right-hand
 side, and SUNDIALS CVODE with a banded Jacobian if ``scikit-sundae`` is installed.
 
-Each run is timed ``--repeat`` times and the median kept; the ratios are of medians
-measured side by side in this one process. Run ``make bench`` or
+Each run is timed ``--repeat`` times (process CPU time, which on a shared machine
+is far steadier than wall time, and equal to it on an idle one: all solvers here are
+single-threaded) and the median kept; the ratios are of medians measured side by
+side in this one process. Run ``make bench`` or
 ``python benchmarks/bench_paper_runs.py [--cells 200 --rtol 1e-6 --repeat 3]``.
 """
 
@@ -53,7 +56,21 @@ def baseline_constants(mu0: float, R: float) -> dict[str, float]:
     c = dict(PAPER, mu0=mu0, R=R)
     c["h"] = (mu0 / c["mu1"] - 1.0) * c["p0"] / (c["rho"] * c["g"] * c["Phi"])
     c["A"] = c["I1"] * math.exp(c["alpha"] / _mu_high(c["I1"], c) ** 2)
+    # relaxation time of the linearised concentration equation, h^2/D0/(pi^2 + Pe^2/4),
+    # in units of h/u0: the run must last many of these to be steady
+    a = R - 1.0
+    S = a + c["cE"] * (1.0 - c["phibar"]) * a * a
+    dbar = c["d_l"] * (1.0 - (1.0 - 1.0 / R) * c["phibar"])
+    D0 = c["cA"] * c["u0"] / c["h"] * dbar * dbar
+    Pe = c["cB"] * c["rho"] * c["g"] * c["h"] * S / (c["cA"] * c["p0"])
+    c["T_relax"] = c["h"] ** 2 / D0 / (math.pi**2 + Pe**2 / 4) * c["u0"] / c["h"]
     return c
+
+
+def baseline_end(mu0: float, R: float, t_end: float) -> float:
+    """``max(t_end, 20 T_relax)`` [th]: th = 1e6 is 5 relaxation times short of steady
+    for mu0 = 1.6, R = 1.25 (E_gp still 1e-3 off there), so that run goes further."""
+    return max(t_end, 20.0 * baseline_constants(mu0, R)["T_relax"])
 
 
 def baseline_rhs(c: dict[str, float], N: int):
@@ -138,6 +155,7 @@ def solve_baseline(mu0: float, R: float, N: int, rtol: float, atol: float, t_end
     c = baseline_constants(mu0, R)
     rhs = baseline_rhs(c, N)
     y0 = baseline_initial(c, N)
+    t_end = baseline_end(mu0, R, t_end)
     opts: dict[str, Any] = (dict(jac_sparsity=band_sparsity(N)) if method == "BDF"
                             else dict(lband=3, uband=3))
     t0 = time.process_time()
@@ -159,6 +177,7 @@ def solve_cvode(mu0: float, R: float, N: int, rtol: float, atol: float,
     c = baseline_constants(mu0, R)
     rhs = baseline_rhs(c, N)
     y0 = baseline_initial(c, N)
+    t_end = baseline_end(mu0, R, t_end)
 
     def f(t: float, y: np.ndarray, yp: np.ndarray) -> None:
         yp[:] = rhs(t, y)
@@ -208,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     segen_run(0.8, 2.5, N, rtol, atol, 1.0)  # compile (or load) the kernels once
     have_cvode = solve_cvode(0.8, 2.5, 10, rtol, atol, 1e-3) is not None
     print(f"{len(runs)} paper runs, {N} cells, rtol = {rtol:g}, atol = {atol:g}, graded start "
-          f"at rest, baseline to th = {t_end:g}; median of {args.repeat} (wall seconds)")
+          f"at rest, baseline to th = {t_end:g} (or 20 T_relax); median of {args.repeat} "
+          "(CPU seconds)")
     print("baseline: solve_ivp(BDF, banded jac_sparsity), numpy right-hand side; "
           "segen: segen.simulation.simulate with the energetics")
     head = (f"{'mu0':>4} {'R':>5} {'baseline':>9} {'segen':>8} {'ratio':>6}"
@@ -216,6 +236,11 @@ def main(argv: list[str] | None = None) -> int:
             + f" {'nfev base':>9} {'steps':>6} {'njev':>5} {'nlu':>5} {'th end':>8}"
             f" {'dEgp base':>9} {'dEgp segen':>10} {'res gp':>8}")
     print(head)
+    import os
+    import platform
+
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load average {os.getloadavg()[0]:.1f}; python {platform.python_version()}")
     ratios, worst_b, worst_s, worst_res = [], 0.0, 0.0, 0.0
     tb_all = ts_all = 0.0
     for mu0, R in runs:
@@ -224,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.repeat):
             w, sol = solve_baseline(mu0, R, N, rtol, atol, t_end)
             tb.append(w)
-            w, summ = segen_run(mu0, R, N, rtol, atol, t_end)
+            w, summ = segen_run(mu0, R, N, rtol, atol, baseline_end(mu0, R, t_end))
             ts.append(w)
             if not args.no_lsoda:
                 w, lso = solve_baseline(mu0, R, N, rtol, atol, t_end, method="LSODA")

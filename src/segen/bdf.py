@@ -59,14 +59,16 @@ def band_lu(jac_band: FloatArray, c: float, kl: int, ku: int) -> tuple[FloatArra
     Returns
     -------
     (lu, piv)
-        ``lu`` of shape (n, 2 kl + ku + 1): row j holds column j of the factors,
+        ``lu`` of shape (n, 2 kl + ku + 2): row j holds column j of the factors,
         ``lu[j, kl + ku + i - j]`` = entry (i, j) of U (with kl extra super-diagonals
-        for fill-in) or of the multipliers; ``piv`` the row interchanges. Column j is
-        contiguous in memory, which is what the elimination and the solves traverse.
+        for fill-in) or of the multipliers, and ``lu[j, -1] = 1 / U[j, j]`` (the back
+        substitution then multiplies: a division there would sit on its critical path);
+        ``piv`` the row interchanges. Column j is contiguous in memory, which is what the
+        elimination and the solves traverse.
     """
     n = jac_band.shape[1]
     ld = 2 * kl + ku + 1
-    ab = np.zeros((n, ld))
+    ab = np.zeros((n, ld + 1))
     off = kl + ku  # slot of the diagonal
     for j in range(n):
         for r in range(kl + ku + 1):
@@ -95,8 +97,10 @@ def band_lu(jac_band: FloatArray, c: float, kl: int, ku: int) -> tuple[FloatArra
                 ab[col, b] = tmp
         pivot = ab[j, off]
         if pivot == 0.0:
-            continue  # singular; the solve will produce inf and the step is retried
+            ab[j, ld] = np.inf  # singular; the solve produces inf and the step is retried
+            continue
         inv = 1.0 / pivot
+        ab[j, ld] = inv
         for i in range(1, km + 1):
             ab[j, off + i] *= inv
         for col in range(j + 1, last + 1):
@@ -133,9 +137,10 @@ def band_solve_inplace(ab: FloatArray, piv: NDArray[np.int64], x: FloatArray, kl
         xj = x[j]
         for i in range(1, km + 1):
             x[j + i] -= ab[j, off + i] * xj
+    inv = ab.shape[1] - 1
     for j in range(n - 1, -1, -1):  # U x = y
-        x[j] /= ab[j, off]
-        xj = x[j]
+        xj = x[j] * ab[j, inv]
+        x[j] = xj
         top = max(0, j - kl - ku)
         for i in range(top, j):
             x[i] -= ab[j, off + i - j] * xj

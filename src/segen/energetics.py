@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .model import ShearCell, _face_kernel
+from .model import ShearCell, _stress_flux_kernel
 from .numbers import froude, stress_number
 
 __all__ = ["ENERGIES", "RATES", "energies", "energy_change", "rates", "rate_vector", "ATTRS"]
@@ -130,13 +130,13 @@ def rate_vector(model: ShearCell, y: FloatArray) -> FloatArray:
 
 @njit(cache=True)
 def _rate_kernel(y, k_in, Fr2, Pi, p0):
-    """The terms of :func:`rate_vector` from the model's own face kernel.
+    """The terms of :func:`rate_vector` from the model's own face stresses and fluxes.
 
     The fluxes ``J`` are positive upward (:class:`segen.model.FaceQuantities`).
     """
-    faces = _face_kernel(y, k_in, False)[0]
-    tau, du = faces.stress, faces.velocity_jump
-    seg, dif = faces.segregation_flux, faces.diffusive_flux
+    M = y.size // 2 + 1
+    tau, du, seg, dif = np.empty(M), np.empty(M), np.empty(M), np.empty(M)
+    _stress_flux_kernel(y, k_in, tau, du, seg, dif)
     u0 = k_in.u0
     N = y.size // 2
     uh_top = y[2 * N - 2]

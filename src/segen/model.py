@@ -464,16 +464,66 @@ def _face_kernel(y, k_in, derivatives):
 
 
 @njit(cache=True)
+def _stress_flux_kernel(y, k_in, tau, du, seg, dif):
+    """Only ``tau``, ``du`` and the two upward fluxes at all faces, into given arrays.
+
+    What the right-hand side and the energetics need, by the same expressions as
+    :func:`_face_kernel` (the results agree to the last bit), without its other arrays:
+    these are evaluated five or six times per step, and allocating and filling the
+    face kernel's dozen arrays is a fifth of their cost.
+    """
+    N = y.size // 2
+    velocity_top = k_in.velocity_top
+    dz, u0, i_reg = k_in.dz, k_in.u0, k_in.i_reg
+    p, sqrt_p_rho = k_in.pressure, k_in.sqrt_p_rho
+    d_l, R, chi = k_in.d_large, k_in.size_ratio, k_in.chi_mu
+    fc = k_in.friction
+    vcode, vconst = k_in.velocity_code, k_in.velocity_constants
+    dcode, dconst = k_in.diffusivity_code, k_in.diffusivity_constants
+    R_mu = 1.0 / (1.0 - chi)
+    u_top = 1.0 if velocity_top else y[2 * N - 2]
+    for k in range(N + 1):
+        if k == 0:
+            jump, spacing, pf, dp = y[0], 0.5 * dz, y[1], 0.0
+        elif k == N:
+            jump, spacing, pf, dp = u_top - y[2 * N - 2], 0.5 * dz, y[2 * N - 1], 0.0
+        else:
+            jump, spacing = y[2 * k] - y[2 * k - 2], dz
+            pf = 0.5 * (y[2 * k + 1] + y[2 * k - 1])
+            dp = (y[2 * k + 1] - y[2 * k - 1]) / dz
+        du[k] = jump * u0
+        g = du[k] / spacing
+        seg[k] = 0.0
+        dif[k] = 0.0
+        if k == N and not velocity_top:
+            tau[k] = k_in.stress_top
+            continue
+        dbar = d_l * (1.0 - (1.0 - 1.0 / R) * pf)
+        I = abs(g) * dbar / sqrt_p_rho[k]
+        ie = math.sqrt(I * I + i_reg * i_reg)
+        sgn = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+        mu = friction_scalar(ie, *fc)
+        odd = sgn * I / ie if ie > 0.0 else sgn
+        pref = (1.0 - chi * pf) * R_mu
+        tau[k] = pref * mu * p[k] * odd
+        if k != 0 and k != N:
+            fv = evaluate_law(0, vcode, g, pf, p[k], vconst)[0]
+            Dv = evaluate_law(1, dcode, g, pf, p[k], dconst)[0]
+            seg[k] = -fv * (pf * (1.0 - pf))
+            dif[k] = -Dv * dp
+
+
+@njit(cache=True)
 def _rhs_kernel(y, k_in):
     """The right-hand side: the divergence of the face stress and flux."""
-    faces = _face_kernel(y, k_in, False)[0]
-    tau, J = faces.stress, faces.segregation_flux + faces.diffusive_flux
-    a_u, a_phi, dz = k_in.a_u, k_in.a_phi, k_in.dz
     N = y.size // 2
+    tau, du, seg, dif = np.empty(N + 1), np.empty(N + 1), np.empty(N + 1), np.empty(N + 1)
+    _stress_flux_kernel(y, k_in, tau, du, seg, dif)
+    a_u, a_phi, dz = k_in.a_u, k_in.a_phi, k_in.dz
     dy = np.empty(2 * N)
     for j in range(N):
         dy[2 * j] = a_u * (tau[j + 1] - tau[j]) / dz
-        dy[2 * j + 1] = -a_phi * (J[j + 1] - J[j]) / dz
+        dy[2 * j + 1] = -a_phi * ((seg[j + 1] + dif[j + 1]) - (seg[j] + dif[j])) / dz
     return dy
 
 

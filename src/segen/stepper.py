@@ -482,7 +482,7 @@ def run_shear_cell(
                      jac=model.jacobian_banded, bandwidth=model.bandwidth)
     D = init.D.copy()
     J = np.ascontiguousarray(init.J)
-    LU = np.zeros((n, 10))
+    LU = np.zeros((n, 11))
     piv = np.zeros(n, dtype=np.int64)
     fs = np.array([0.0, 0.0, init.h_abs, float(t_max), rtol, atol, init.newton_tol])
     st = np.array([1, 0, 0, init.nfev, init.njev, 0, 0, 0], dtype=np.int64)
