@@ -82,6 +82,6 @@ def test_progress_and_wall_time_limit():
                   progress=seen.append)
     assert seen == sorted(seen) and seen[-1] == pytest.approx(float(ds.time[-1]))
     ds = simulate(paper_parameters(0.8, 2.5), n_cells=40, rtol=1e-5, t_max=1e6,
-                  max_wall_time=0.0)
+                  max_wall_time=1e-3)
     assert '"status": "wall_time"' in ds.attrs["summary"]
     assert float(ds.time[-1]) < 1.0
