@@ -93,7 +93,12 @@ def _jac(y, kargs):
 
 @njit(cache=True)
 def _rates(y, kargs, rargs):
-    return _rate_kernel(y, kargs, rargs[0], rargs[1], rargs[2])
+    """The budget terms (:class:`segen.energetics.BudgetTerms`) as an array."""
+    r = _rate_kernel(y, kargs, rargs[0], rargs[1], rargs[2])
+    out = np.empty(len(r))
+    for i in range(len(r)):
+        out[i] = r[i]
+    return out
 
 
 # --- steps ----------------------------------------------------------------------------
@@ -109,6 +114,7 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
     y[:] = y_predict
     d[:] = 0.0
     dy = np.empty(n)
+    inv_scale = 1.0 / scale
     dy_norm_old = -1.0
     converged = False
     k = 0
@@ -128,7 +134,7 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
         band_solve_inplace(ab, piv, dy, 3, 3)
         s = 0.0
         for i in range(n):
-            v = dy[i] / scale[i]
+            v = dy[i] * inv_scale[i]
             s += v * v
         dy_norm = np.sqrt(s / n)
         rate = dy_norm / dy_norm_old if dy_norm_old > 0 else -1.0
@@ -363,9 +369,10 @@ def _steady(fs, y, y_old, sp, chk):
     for g in range(G):
         r = 0.0
         for i in range(g, y.size, G):
-            v = abs((y[i] - y_old[i]) / dt)
+            v = abs(y[i] - y_old[i])
             if v > r:
                 r = v
+        r /= dt  # max |dy| / dt = max |dy / dt| exactly (rounded division is monotone)
         T = sp[6 + g]
         if g == meas:
             n = int(chk[0])
