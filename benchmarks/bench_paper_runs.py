@@ -16,8 +16,9 @@ comes first.
 
 Both are checked against the semi-analytic steady state
 (:func:`segen.steady.steady_state`): ``|E_gp - E_gp exact|`` must be below 1e-4.
-Optional columns: scipy's LSODA with ``lband``/``uband`` on the baseline right-hand
-side, and SUNDIALS CVODE with a banded Jacobian if ``scikit-sundae`` is installed.
+Comparison columns, timed once: scipy's LSODA with ``lband``/``uband`` on the
+baseline right-hand side, and SUNDIALS CVODE with a banded Jacobian if
+``scikit-sundae`` is installed.
 
 Each run is timed ``--repeat`` times (process CPU time, which on a shared machine
 is far steadier than wall time, and equal to it on an idle one: all solvers here are
@@ -246,11 +247,13 @@ def main(argv: list[str] | None = None) -> int:
     for mu0, R in runs:
         exact = steady_state(paper_parameters(mu0, R)).E_gp
         tb, ts, tl, tc = [], [], [], []
-        for _ in range(args.repeat):
+        for rep in range(args.repeat):
             w, sol = solve_baseline(mu0, R, N, rtol, atol, t_end)
             tb.append(w)
             w, summ = segen_run(mu0, R, N, rtol, atol, baseline_end(mu0, R, t_end))
             ts.append(w)
+            if rep > 0:
+                continue  # the comparison columns are timed once (LSODA takes up to 20 s)
             if not args.no_lsoda:
                 w, lso = solve_baseline(mu0, R, N, rtol, atol, t_end, method="LSODA")
                 tl.append(w)

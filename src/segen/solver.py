@@ -260,32 +260,11 @@ def integrate(
     solver = METHODS[method](fun, 0.0, y0, t_max, **opts)
 
     out_t = np.asarray(sorted(t for t in output_times if 0.0 < t < t_max), dtype=float)
-    ts: list[float] = [0.0]
-    ys: list[FloatArray] = [y0.copy()]
-    f_end = None if integrand is None else np.atleast_1d(integrand(0.0, y0))
-    m = 0 if f_end is None else f_end.size
-    acc = np.zeros(m)
-    acc_abs = np.zeros(m)
-    ints: list[FloatArray] = [acc.copy()]
-    ints_abs: list[FloatArray] = [acc_abs.copy()]
-    crossings: dict[str, list[float]] = {s.name: [] for s in sign_changes}
-    g_prev = {
-        s.name: (s.g(0.0, y0) if s.component is None else f_end[s.component])  # type: ignore[index]
-        for s in sign_changes
-    }
-    k_out = 0
+    quad = _Quadrature(integrand, y0)
+    record = _Outputs(out_t, y0, quad.m)
+    watch = _Crossings(sign_changes, y0, quad)
     n_steps = 0
-    status = "t_max"
     start = _time.perf_counter()
-
-    def quad(dense: Any, a: float, b: float) -> tuple[FloatArray, FloatArray]:
-        """Gauss-Legendre over part of a step, [a, b]."""
-        if m == 0 or b <= a:
-            return np.zeros(m), np.zeros(m)
-        assert integrand is not None
-        vals = np.array([integrand(a + (b - a) * x, dense(a + (b - a) * x)) for x in _GL_X])
-        return (b - a) * (_GL_W @ vals), (b - a) * (_GL_W @ np.abs(vals))
-
     y_old = y0.copy()
     while True:
         message = solver.step()
@@ -298,64 +277,19 @@ def integrate(
             )
         n_steps += 1
         t_old, t_new = float(solver.t_old), float(solver.t)
-        dense = solver.dense_output() if (m or len(out_t) or sign_changes) else None
-        # outputs inside (t_old, t_new]
-        while k_out < len(out_t) and out_t[k_out] <= t_new:
-            assert dense is not None
-            tk = float(out_t[k_out])
-            q, qa = quad(dense, t_old, tk)
-            ts.append(tk)
-            ys.append(np.asarray(dense(tk)))
-            ints.append(acc + q)
-            ints_abs.append(acc_abs + qa)
-            k_out += 1
-        if m:
-            assert integrand is not None and f_end is not None and dense is not None
-            hstep = t_new - t_old
-            f_in = [integrand(t_old + hstep * x, dense(t_old + hstep * x)) for x in _LOB_X]
-            f_new = np.atleast_1d(integrand(t_new, solver.y))
-            acc = acc + hstep * (_LOB_W_END * (f_end + f_new) + _LOB_W_IN * (f_in[0] + f_in[1]))
-            acc_abs = acc_abs + hstep * (
-                _LOB_W_END * (np.abs(f_end) + np.abs(f_new))
-                + _LOB_W_IN * (np.abs(f_in[0]) + np.abs(f_in[1]))
-            )
-            f_end = f_new
-        for s in sign_changes:
-            if s.first_only and crossings[s.name]:
-                continue
-            g_new = s.g(t_new, solver.y) if s.component is None else f_end[s.component]  # type: ignore[index]
-            g_old = g_prev[s.name]
-            g_prev[s.name] = g_new
-            if t_new <= s.t_min or not (np.sign(g_old) * np.sign(g_new) < 0):
-                continue
-            if s.direction and np.sign(g_new - g_old) != np.sign(s.direction):
-                continue
-            assert dense is not None
-            a = max(t_old, s.t_min)
-            if np.sign(s.g(a, dense(a))) == np.sign(g_new):
-                continue
-            crossings[s.name].append(
-                float(brentq(lambda tt, s=s, d=dense: s.g(tt, d(tt)), a, t_new, xtol=1e-12 * t_new))
-            )
+        dense = solver.dense_output() if (quad.m or len(out_t) or sign_changes) else None
+        record.outputs(dense, t_old, t_new, quad)  # outputs inside (t_old, t_new]
+        quad.step(dense, t_old, t_new, solver.y)
+        watch.step(dense, t_old, t_new, solver.y, quad)
         if progress is not None:
             progress(t_new)
-        if solver.status == "finished":
-            status = "t_max"
-            break
-        if steady is not None and steady(t_new, solver.y, (solver.y - y_old) / (t_new - t_old)):
-            status = "steady"
+        status = _stopping(solver, steady, t_old, t_new, y_old, start, max_wall_time)
+        if status:
             break
         y_old = solver.y.copy()
-        if max_wall_time is not None and _time.perf_counter() - start > max_wall_time:
-            status = "wall_time"
-            log.warning("wall-time limit %.1f s reached at t = %.6g", max_wall_time, t_new)
-            break
     wall = _time.perf_counter() - start
-    if ts[-1] < solver.t:
-        ts.append(float(solver.t))
-        ys.append(np.asarray(solver.y).copy())
-        ints.append(acc.copy())
-        ints_abs.append(acc_abs.copy())
+    ts, ys, ints, ints_abs = record.finish(float(solver.t), solver.y, quad)
+    m = quad.m
     return Integration(
         t=np.asarray(ts),
         y=np.asarray(ys),
@@ -370,5 +304,132 @@ def integrate(
         method=method,
         rtol=rtol,
         atol=atol,
-        crossings=crossings,
+        crossings=watch.crossings,
     )
+
+
+# --- the named steps of integrate -------------------------------------------------------
+
+
+class _Quadrature:
+    """Time integrals of the integrand over every step (4-point Gauss-Lobatto on the
+    dense output; the end values are shared by neighbouring steps) and over parts of a
+    step up to an output time (3-point Gauss-Legendre)."""
+
+    def __init__(self, integrand: Callable[[float, FloatArray], FloatArray] | None,
+                 y0: FloatArray) -> None:
+        self.integrand = integrand
+        self.f_end = None if integrand is None else np.atleast_1d(integrand(0.0, y0))
+        self.m = 0 if self.f_end is None else self.f_end.size
+        self.acc = np.zeros(self.m)
+        self.acc_abs = np.zeros(self.m)
+
+    def partial(self, dense: Any, a: float, b: float) -> tuple[FloatArray, FloatArray]:
+        """Integrals over [a, b] inside the last step."""
+        if self.m == 0 or b <= a:
+            return np.zeros(self.m), np.zeros(self.m)
+        assert self.integrand is not None
+        f = self.integrand
+        vals = np.array([f(a + (b - a) * x, dense(a + (b - a) * x)) for x in _GL_X])
+        return (b - a) * (_GL_W @ vals), (b - a) * (_GL_W @ np.abs(vals))
+
+    def step(self, dense: Any, t_old: float, t_new: float, y_new: FloatArray) -> None:
+        """Add the integrals over the step [t_old, t_new]."""
+        if not self.m:
+            return
+        assert self.integrand is not None and self.f_end is not None and dense is not None
+        f, h = self.integrand, t_new - t_old
+        f_in = [f(t_old + h * x, dense(t_old + h * x)) for x in _LOB_X]
+        f_new = np.atleast_1d(f(t_new, y_new))
+        f_end = self.f_end
+        self.acc = self.acc + h * (_LOB_W_END * (f_end + f_new) + _LOB_W_IN * (f_in[0] + f_in[1]))
+        self.acc_abs = self.acc_abs + h * (
+            _LOB_W_END * (np.abs(f_end) + np.abs(f_new))
+            + _LOB_W_IN * (np.abs(f_in[0]) + np.abs(f_in[1]))
+        )
+        self.f_end = f_new
+
+
+class _Outputs:
+    """The recorded times, states and integrals."""
+
+    def __init__(self, out_t: FloatArray, y0: FloatArray, m: int) -> None:
+        self.out_t, self.k = out_t, 0
+        self.ts: list[float] = [0.0]
+        self.ys: list[FloatArray] = [y0.copy()]
+        self.ints: list[FloatArray] = [np.zeros(m)]
+        self.ints_abs: list[FloatArray] = [np.zeros(m)]
+
+    def outputs(self, dense: Any, t_old: float, t_new: float, quad: _Quadrature) -> None:
+        """Record every output time in (t_old, t_new] (before the step's quadrature)."""
+        while self.k < len(self.out_t) and self.out_t[self.k] <= t_new:
+            assert dense is not None
+            tk = float(self.out_t[self.k])
+            q, qa = quad.partial(dense, t_old, tk)
+            self.ts.append(tk)
+            self.ys.append(np.asarray(dense(tk)))
+            self.ints.append(quad.acc + q)
+            self.ints_abs.append(quad.acc_abs + qa)
+            self.k += 1
+
+    def finish(self, t: float, y: FloatArray, quad: _Quadrature
+               ) -> tuple[list[float], list[FloatArray], list[FloatArray], list[FloatArray]]:
+        """Add the final state if it is not an output time."""
+        if self.ts[-1] < t:
+            self.ts.append(t)
+            self.ys.append(np.asarray(y).copy())
+            self.ints.append(quad.acc.copy())
+            self.ints_abs.append(quad.acc_abs.copy())
+        return self.ts, self.ys, self.ints, self.ints_abs
+
+
+class _Crossings:
+    """Sign changes of the watched functions between step ends, located by root finding
+    on the dense output."""
+
+    def __init__(self, sign_changes: Sequence[SignChange], y0: FloatArray,
+                 quad: _Quadrature) -> None:
+        self.watched = list(sign_changes)
+        self.crossings: dict[str, list[float]] = {s.name: [] for s in self.watched}
+        self.g_prev = {s.name: self._value(s, 0.0, y0, quad) for s in self.watched}
+
+    @staticmethod
+    def _value(s: SignChange, t: float, y: FloatArray, quad: _Quadrature) -> float:
+        if s.component is None:
+            return s.g(t, y)
+        assert quad.f_end is not None
+        return quad.f_end[s.component]
+
+    def step(self, dense: Any, t_old: float, t_new: float, y_new: FloatArray,
+             quad: _Quadrature) -> None:
+        for s in self.watched:
+            if s.first_only and self.crossings[s.name]:
+                continue
+            g_new = self._value(s, t_new, y_new, quad)
+            g_old = self.g_prev[s.name]
+            self.g_prev[s.name] = g_new
+            if t_new <= s.t_min or not (np.sign(g_old) * np.sign(g_new) < 0):
+                continue
+            if s.direction and np.sign(g_new - g_old) != np.sign(s.direction):
+                continue
+            assert dense is not None
+            a = max(t_old, s.t_min)
+            if np.sign(s.g(a, dense(a))) == np.sign(g_new):
+                continue
+            self.crossings[s.name].append(
+                float(brentq(lambda tt, s=s, d=dense: s.g(tt, d(tt)), a, t_new, xtol=1e-12 * t_new))
+            )
+
+
+def _stopping(solver: Any, steady: Callable[[float, FloatArray, FloatArray], bool] | None,
+              t_old: float, t_new: float, y_old: FloatArray, start: float,
+              max_wall_time: float | None) -> str:
+    """Why the run stops after this step (``"t_max"``, ``"steady"``, ``"wall_time"``), or ""."""
+    if solver.status == "finished":
+        return "t_max"
+    if steady is not None and steady(t_new, solver.y, (solver.y - y_old) / (t_new - t_old)):
+        return "steady"
+    if max_wall_time is not None and _time.perf_counter() - start > max_wall_time:
+        log.warning("wall-time limit %.1f s reached at t = %.6g", max_wall_time, t_new)
+        return "wall_time"
+    return ""
