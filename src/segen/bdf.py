@@ -10,7 +10,8 @@ The right-hand side and the banded Jacobian are ordinary callables.
 
 The class follows the ``scipy.integrate.OdeSolver`` protocol that
 :func:`segen.solver.integrate` drives (``step``, ``dense_output``, ``t``, ``t_old``,
-``y``, ``status``, ``nfev``, ``njev``, ``nlu``).
+``y``, ``status``, ``nfev``, ``njev``, ``nlu``). :mod:`segen.stepper` runs the same
+step, compiled end to end, with these primitives for a whole shear-cell run.
 
 References
 ----------
@@ -44,7 +45,8 @@ _ERROR_CONST = _KAPPA * _GAMMA + 1.0 / np.arange(1, MAX_ORDER + 2)
 
 
 @njit(cache=True)
-def band_lu(jac_band: FloatArray, c: float, kl: int, ku: int) -> tuple[FloatArray, NDArray[np.int64]]:
+def band_lu(jac_band: FloatArray, c: float, kl: int,
+            ku: int) -> tuple[FloatArray, NDArray[np.int64]]:
     """LU factors of ``I - c J`` with partial pivoting (LAPACK ``gbtrf``, stored by column).
 
     Parameters
@@ -159,8 +161,8 @@ def _rms(x: FloatArray, scale: FloatArray) -> float:
 
 
 @njit(cache=True)
-def _newton_increment(ab: FloatArray, piv: NDArray[np.int64], c: float, f: FloatArray, psi: FloatArray,
-                      d: FloatArray, scale: FloatArray, kl: int,
+def _newton_increment(ab: FloatArray, piv: NDArray[np.int64], c: float, f: FloatArray,
+                      psi: FloatArray, d: FloatArray, scale: FloatArray, kl: int,
                       ku: int) -> tuple[FloatArray, float, bool]:
     """One Newton increment ``dy`` of the BDF system, its RMS norm, and whether f is finite."""
     finite = True
