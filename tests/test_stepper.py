@@ -85,3 +85,36 @@ def test_progress_and_wall_time_limit():
                   max_wall_time=1e-3)
     assert '"status": "wall_time"' in ds.attrs["summary"]
     assert float(ds.time[-1]) < 1.0
+
+
+def test_compiled_steady_criterion_is_the_python_one():
+    # the same rule on the same sequence of steps: a slow mode in group 1 whose decay
+    # time is measured, a fast one in group 0
+    from segen.stepper import _steady
+
+    crit = SteadyCriterion((0.5, 3.0), 1e-9, t_min=1.0, measured_group=1, cap=100.0)
+    test = crit.new_test()
+    sp, chk = crit.as_array(), np.zeros(1 + 2 * 64)
+    rng = np.random.default_rng(5)
+    w = rng.uniform(0.5, 1.5, 10)
+
+    def state(t):
+        y = np.empty(10)
+        y[0::2] = w[0::2] * np.exp(-t / 0.5)
+        y[1::2] = w[1::2] * np.exp(-t / 40.0)  # slower than the given 3.0
+        return y
+
+    ts = np.cumsum(rng.uniform(0.05, 1.5, 2000))
+    stops_py = stops_nb = None
+    for t_old, t in zip(ts[:-1], ts[1:], strict=True):
+        y_old, y = state(t_old), state(t)
+        if stops_py is None and test(t, y, (y - y_old) / (t - t_old)):
+            stops_py = t
+        if stops_nb is None and _steady(np.array([t, t_old]), y, y_old, sp, chk):
+            stops_nb = t
+    assert stops_py is not None and stops_py == stops_nb
+    # it stopped on the measured decay time (40), not on the given one (3): the rate
+    # w/40 exp(-t/40) times 3 T falls below 1e-9 at these times
+    a = w[1::2].max() / 40.0
+    t_given, t_meas = 40.0 * np.log(a * 3 * 3.0 / 1e-9), 40.0 * np.log(a * 3 * 40.0 / 1e-9)
+    assert 0.5 * (t_given + t_meas) < stops_py < t_meas + 10.0
