@@ -7,6 +7,10 @@
 
 Every bad input and every solver failure ends in one line on stderr and a non-zero
 exit status (2 for bad input, 1 for a failed computation), never a traceback.
+
+Start-up: this module imports only the standard library, :mod:`segen.parameters` and
+:mod:`segen.errors`; numpy, scipy, numba, xarray and matplotlib are imported inside the
+command that needs them, so that ``segen --help`` answers at once.
 """
 
 from __future__ import annotations
@@ -21,9 +25,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-import numpy as np
-
 from . import __version__
+from .errors import SolverError, StudyError
 from .parameters import REGULARISATIONS, Parameters, describe, paper_parameters
 
 __all__ = ["main", "run_config"]
@@ -163,6 +166,8 @@ def run_config(
 def _initial(spec: Any, n_cells: int) -> Any:
     if spec is None or spec in ("graded", "mixed", "inverse"):
         return spec or "graded"
+    import numpy as np
+
     path = Path(str(spec))
     if not path.exists():
         raise UsageError(f"--initial {spec!r} is neither graded, mixed, inverse nor a file")
@@ -273,9 +278,6 @@ def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``segen`` console script."""
-    from .solver import SolverError
-    from .study import StudyError
-
     parser = _build_parser()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=FutureWarning)

@@ -17,13 +17,12 @@ Trewhela, Gray & Ancey (2024) for the bidisperse friction average.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
-from typing import NamedTuple
+from functools import cache, lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, vectorize
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import brentq
 
 from .parameters import Rheology
 
@@ -165,6 +164,8 @@ def critical_inertial_number(mu1: float, mu2: float, I0: float) -> float:
     if c[k] >= 0.0:
         raise ValueError("Jop's mu(I) with these constants is ill-posed for every I")
     lo = int(np.nonzero(c[:k] > 0.0)[0][-1])
+    from scipy.optimize import brentq  # here, not at the top: it costs start-up time
+
     return float(
         brentq(lambda x: float(ill_posedness_jop2006(x, mu1, mu2, I0)), grid[lo], grid[lo + 1],
                xtol=1e-16, rtol=4 * np.finfo(float).eps)
@@ -215,6 +216,8 @@ def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
             mu = float(friction_high(x, r))
             return float(friction_high_derivative(x, r)) - mu**3 / (2.0 * r.alpha * x)
 
+        from scipy.optimize import brentq
+
         I1 = float(brentq(slope_gap, 1e-9, 10.0, xtol=1e-16, rtol=4 * np.finfo(float).eps))
     else:  # pragma: no cover - Rheology validates the choice
         raise ValueError(f"unknown regularisation {choice!r}")
@@ -248,8 +251,15 @@ def friction_derivative_scalar(I: float, I1: float, A: float, alpha: float, mu1:
 
 
 _SIG = ["float64(float64, float64, float64, float64, float64, float64, float64, float64)"]
-_friction_ufunc = vectorize(_SIG, cache=True)(friction_scalar.py_func)
-_friction_derivative_ufunc = vectorize(_SIG, cache=True)(friction_derivative_scalar.py_func)
+
+
+@cache
+def _ufunc(name: str) -> Any:
+    """The compiled ufunc of a scalar law, built on first use: ``vectorize`` with a
+    signature compiles (or loads from the cache) at once, and doing that at import would
+    make every ``import segen.rheology`` pay for it."""
+    scalar = {"friction": friction_scalar, "derivative": friction_derivative_scalar}[name]
+    return vectorize(_SIG, cache=True)(scalar.py_func)
 
 
 def friction_constants(rheology: Rheology) -> tuple[float, ...]:
@@ -279,8 +289,8 @@ def friction(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     ----------
     Barker & Gray (2017), J. Fluid Mech. 828, 5, their eq. (6.3).
     """
-    return np.asarray(_friction_ufunc(np.asarray(inertial, dtype=np.float64),
-                                      *friction_constants(rheology)))
+    return np.asarray(_ufunc("friction")(np.asarray(inertial, dtype=np.float64),
+                                           *friction_constants(rheology)))
 
 
 def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
@@ -290,8 +300,8 @@ def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     :func:`friction_high_derivative`. At ``I = I1`` the low-branch (left) slope is
     returned, consistent with the branch that contains I1.
     """
-    return np.asarray(_friction_derivative_ufunc(np.asarray(inertial, dtype=np.float64),
-                                                 *friction_constants(rheology)))
+    return np.asarray(_ufunc("derivative")(np.asarray(inertial, dtype=np.float64),
+                                             *friction_constants(rheology)))
 
 
 def inverse_friction(mu: ArrayLike, rheology: Rheology) -> FloatArray:

@@ -24,16 +24,25 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.integrate import BDF, LSODA, Radau
-from scipy.optimize import brentq
 
 from .bdf import BandedBDF
+from .errors import SolverError
 
 __all__ = ["integrate", "Integration", "SignChange", "SolverError", "METHODS"]
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
-METHODS: dict[str, Any] = {"BandedBDF": BandedBDF, "BDF": BDF, "Radau": Radau, "LSODA": LSODA}
+METHODS: tuple[str, ...] = ("BandedBDF", "BDF", "Radau", "LSODA")
+
+
+def _solver_class(method: str) -> Any:
+    """The integrator class of ``method``; scipy.integrate is imported only when asked for
+    (it adds about 0.1 s to the start-up of a ``segen run`` that does not use it)."""
+    if method == "BandedBDF":
+        return BandedBDF
+    import scipy.integrate
+
+    return getattr(scipy.integrate, method)
 
 # Step quadrature: 4-point Gauss-Lobatto on [0, 1] (exact to degree 5, the highest
 # order of BDF's dense output). Its end points are the step's end states, so each
@@ -44,19 +53,6 @@ _LOB_W_END, _LOB_W_IN = 1.0 / 12.0, 5.0 / 12.0
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(3)
 _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
-
-
-class SolverError(RuntimeError):
-    """The integrator failed; the message names the time reached, the reason and a remedy."""
-
-    def __init__(self, message: str, t_reached: float = float("nan"), reason: str = "") -> None:
-        super().__init__(message)
-        self.t_reached = t_reached
-        self.reason = reason
-
-    def __reduce__(self) -> tuple[type, tuple[str, float, str]]:
-        # picklable, so that a failure in a worker process arrives intact
-        return (SolverError, (str(self), self.t_reached, self.reason))
 
 
 @dataclass(frozen=True)
@@ -185,7 +181,7 @@ def integrate(
         opts.update(jac=jac_banded, bandwidth=bandwidth)
     elif jac is not None:
         opts["jac"] = jac
-    solver = METHODS[method](fun, 0.0, y0, t_max, **opts)
+    solver = _solver_class(method)(fun, 0.0, y0, t_max, **opts)
 
     out_t = np.asarray(sorted(t for t in output_times if 0.0 < t < t_max), dtype=float)
     ts: list[float] = [0.0]
@@ -262,6 +258,8 @@ def integrate(
             a = max(t_old, s.t_min)
             if np.sign(s.g(a, dense(a))) == np.sign(g_new):
                 continue
+            from scipy.optimize import brentq  # only when a sign change is bracketed
+
             crossings[s.name].append(
                 float(brentq(lambda tt, s=s, d=dense: s.g(tt, d(tt)), a, t_new, xtol=1e-12 * t_new))
             )

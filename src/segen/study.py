@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from .errors import StudyError
 from .io import atomic_write_text, load, parameters_of, save, summary_of
 from .parameters import Parameters
 from .simulation import resolved_options
@@ -69,10 +70,6 @@ SUMMARY_COLUMNS = (
     "mass_error", "wall_stress", "inertial_min", "inertial_max", "steady", "status", "t_end",
     "t_end_s", "n_steps", "nfev", "wall_time_s", "cell_peclet",
 )
-
-
-class StudyError(RuntimeError):
-    """Some runs of a study failed; the others were written and reported."""
 
 
 @dataclass(frozen=True)
