@@ -4,6 +4,7 @@
 ``segen paper``  the paper's study: 18 runs, figures, fits and report
 ``segen sweep``  any study described by a TOML file
 ``segen info``   the parameter table and the regularisation choices
+``segen map``    regime maps of the steady state (:mod:`segen.regime_cli`)
 
 Every bad input and every solver failure ends in one line on stderr and a non-zero
 exit status (2 for bad input, 1 for a failed computation), never a traceback.
@@ -107,6 +108,9 @@ def _build_parser() -> _Parser:
     sweep.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     sweep.add_argument("--dask", help="Dask scheduler address, or 'local'")
     sub.add_parser("info", help="print the parameter table and the regularisation choices")
+    from .regime_cli import add_parser as add_map_parser
+
+    add_map_parser(sub)
     return parser
 
 
@@ -291,6 +295,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return _cmd_run(args)
             if args.command == "info":
                 return _cmd_info(args)
+            if args.command == "map":
+                from .regime_cli import run as run_map
+
+                return run_map(args)
             return _cmd_study(args, paper=args.command == "paper")
         except UsageError as e:
             print(f"segen: error: {e}", file=sys.stderr)
