@@ -33,7 +33,7 @@ import logging
 import math
 import time
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -83,6 +83,8 @@ DEFAULT_AXES: dict[str, FloatArray] = {
 
 _NG = 8  # Gauss-Legendre nodes per panel, as in segen.steady
 _MIN_PANELS, _MAX_PANELS = 8, 400
+#: Panels for the velocity of a point whose shear rate has a kink (I crosses I1).
+_KINK_PANELS = 128
 _PANEL_LEVELS = (8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 400)
 #: Nodes x points per numpy batch (bounds the memory: ~20 arrays of this size).
 _BATCH_ELEMENTS = 400_000
@@ -158,8 +160,10 @@ def panels_for(parameters: Parameters) -> int:
 
 
 def _concentration(a: FloatArray, b: FloatArray, drop: FloatArray, phibar: FloatArray,
-                   rule: _Rule) -> FloatArray:
-    """Steady phi at the nodes for a batch: ``G(x_q) = g0 - drop_q``, ``int phi = phibar``.
+                   rule: _Rule) -> tuple[FloatArray, FloatArray]:
+    """Steady log-odds ``x = ln(phi/(1 - phi))`` at the nodes, and ``g0 = G(phi(0))``.
+
+    Solves ``G(x_q) = g0 - drop_q`` at the nodes with ``int phi dzh = phibar``.
 
     Newton on the joint system (the log-odds ``x_q`` at every node and ``g0``): with
     ``r_q = g0 - drop_q - G(x_q)``, ``dG/dx = 1/S`` and ``dphi/dx = phi (1 - phi)``,
@@ -167,8 +171,10 @@ def _concentration(a: FloatArray, b: FloatArray, drop: FloatArray, phibar: Float
     ``g0`` is kept inside the bracket of :func:`segen.steady.steady_concentration`
     (bisection when a step leaves it; the mass is increasing in ``g0``).
     """
-    from .steady import potential_G
+    from .steady import potential_G as _G
 
+    # potential_G is elementwise: a and b may be columns of per-point values
+    potential_G: Callable[..., FloatArray] = _G
     w = rule.w
     span = drop.max(axis=1) + 1.0
     g_mid = potential_G(np.log(phibar / (1.0 - phibar)), a[:, 0], b[:, 0])
@@ -202,7 +208,7 @@ def _concentration(a: FloatArray, b: FloatArray, drop: FloatArray, phibar: Float
     else:
         raise RuntimeError("the steady concentration did not converge in a map batch; "
                            "try fewer extreme parameters")
-    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * x)))
+    return x, g0
 
 
 def _stress(rheology: Any, pref_p: FloatArray, scale: FloatArray, h: FloatArray,
@@ -266,25 +272,55 @@ def _stress(rheology: Any, pref_p: FloatArray, scale: FloatArray, h: FloatArray,
     return np.asarray(np.exp(y))
 
 
-def _steady_batch(points: Sequence[Parameters], rule: _Rule) -> dict[str, FloatArray]:
-    """E_gp, E_k, M, Ri and tau of points sharing a rheology, on one quadrature rule."""
+def _interpolation(coarse: _Rule, fine: _Rule) -> FloatArray:
+    """Matrix (Q_fine, Q_coarse) of the panel-wise Lagrange interpolant at fine nodes."""
+    xg = np.polynomial.legendre.leggauss(_NG)[0]
+    k = np.minimum((fine.z * coarse.panels).astype(int), coarse.panels - 1)
+    t = 2.0 * (fine.z * coarse.panels - k) - 1.0  # local coordinate in [-1, 1]
+    basis = np.ones((fine.z.size, _NG))
+    for j in range(_NG):
+        for m in range(_NG):
+            if m != j:
+                basis[:, j] *= (t - xg[m]) / (xg[j] - xg[m])
+    out = np.zeros((fine.z.size, coarse.z.size))
+    for j in range(_NG):
+        out[np.arange(fine.z.size), k * _NG + j] = basis[:, j]
+    return out
+
+
+def _refine_log_odds(x: FloatArray, g0: FloatArray, drop_fine: FloatArray, a: FloatArray,
+                     b: FloatArray, coarse: _Rule, fine: _Rule) -> FloatArray:
+    """The log-odds at the nodes of a finer rule, for the same constant ``g0``.
+
+    ``x(zh)`` is smooth, so the coarse rule's interpolant is a close start and Newton on
+    ``G(x) = g0 - drop`` (``dG/dx = 1/S``, as :func:`segen.steady._invert_G`) polishes
+    it to round-off in a few steps.
+    """
+    from .steady import potential_G as _G
+
+    potential_G: Callable[..., FloatArray] = _G
+    xf = x @ _interpolation(coarse, fine).T
+    target = g0[:, None] - drop_fine
+    for _ in range(_MAX_NEWTON):
+        phi = 0.5 * (1.0 + np.tanh(0.5 * xf))
+        dx = (potential_G(xf, a, b) - target) * (a + b * (1.0 - phi))
+        xf = xf - dx
+        if np.all(np.abs(dx) <= 1e-14 * (1.0 + np.abs(xf))):
+            return xf
+    raise RuntimeError("the refined steady concentration did not converge in a map batch")
+
+
+def _velocity(points: Sequence[Parameters], phi: FloatArray,
+              rule: _Rule) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """tau [Pa], E_k [1] and the inertial number at the nodes, for points sharing a
+    rheology, from their steady phi at the nodes (docs/model.md: uniform stress,
+    ``du/dz = I sqrt(p/rho)/dbar``, ``u(h) = u0`` or ``tau = mu0 p0``)."""
     from .numbers import froude
+    from .rheology import inverse_friction
     from .segregation import mean_diameter
-    from .steady import _ab, _drop, _pressure
+    from .steady import _pressure
 
     z, w = rule.z, rule.w
-    n = len(points)
-    ab = np.array([_ab(p) for p in points])
-    a, b = ab[:, :1], ab[:, 1:]
-    phibar = np.array([p.cell.phi_mean for p in points])
-    phi = np.repeat(phibar[:, None], z.size, axis=1)
-    seg = a[:, 0] != 0.0  # R = 1: no segregation, phi = phibar
-    if seg.any():
-        drop = np.array([_drop(p, z) for p, s in zip(points, seg, strict=True) if s])
-        phi[seg] = _concentration(a[seg], b[seg], drop, phibar[seg], rule)
-    E_gp = phi @ (w * z)
-    M = 1.0 - ((phi - phibar[:, None]) ** 2 @ w) / (phibar * (1.0 - phibar))
-
     col = np.array([[p.material.chi_mu, p.material.d_large, p.material.size_ratio,
                      p.material.grain_density, p.depth, p.cell.u0, p.cell.mu0, p.cell.p0]
                     for p in points]).T
@@ -293,21 +329,61 @@ def _steady_batch(points: Sequence[Parameters], rule: _Rule) -> dict[str, FloatA
     pref = (1.0 - chi[:, None] * phi) / (1.0 - chi[:, None])  # mubar = pref mu
     dbar = mean_diameter(phi, d_large[:, None], R[:, None])
     scale = np.sqrt(pressure / rho[:, None]) / dbar
-    velocity_top = np.array([p.cell.top == "velocity" for p in points])
+    rheology = points[0].rheology
+    v = np.array([p.cell.top == "velocity" for p in points])
     tau = mu0 * p0  # stress-driven top
-    if velocity_top.any():
-        v = velocity_top
-        tau = tau.copy()
-        tau[v] = _stress(points[int(np.argmax(v))].rheology, (pref * pressure)[v], scale[v],
-                         h[v], u0[v], rule)
-    from .rheology import inverse_friction
-
-    shear = inverse_friction(tau[:, None] / (pref * pressure), points[0].rheology) * scale
-    uh = _cumulative(shear, rule) * (h / u0)[:, None]
+    if v.any():
+        tau[v] = _stress(rheology, (pref * pressure)[v], scale[v], h[v], u0[v], rule)
+    inertial = inverse_friction(tau[:, None] / (pref * pressure), rheology)
+    uh = _cumulative(inertial * scale, rule) * (h / u0)[:, None]
     Fr = np.array([froude(p) for p in points])
-    E_k = 0.5 * Fr**2 * ((uh * uh) @ w)
+    return tau, 0.5 * Fr**2 * ((uh * uh) @ w), inertial
+
+
+def _steady_batch(points: Sequence[Parameters], rule: _Rule) -> dict[str, FloatArray]:
+    """E_gp, E_k, M, Ri and tau of points sharing a rheology, on one quadrature rule.
+
+    Where the inertial number crosses I1 inside the layer (a creeping zone under the
+    regularised branch), the shear rate has a kink and the velocity quadrature
+    converges only algebraically (about third order): those points get their velocity
+    again on 128 panels (relative error below 1e-7 in ``tests/test_regime.py``), with
+    phi there from the same constant ``G(phi(0))`` (:func:`_refine_log_odds`).
+    """
+    from .rheology import regularisation_constants
+    from .steady import _ab, _drop
+
+    z, w = rule.z, rule.w
+    n = len(points)
+    ab = np.array([_ab(p) for p in points])
+    a, b = ab[:, :1], ab[:, 1:]
+    phibar = np.array([p.cell.phi_mean for p in points])
+    phi = np.repeat(phibar[:, None], z.size, axis=1)
+    g0 = np.zeros(n)
+    x = np.zeros_like(phi)
+    seg = a[:, 0] != 0.0  # R = 1: no segregation, phi = phibar
+    if seg.any():
+        drop = np.array([_drop(p, z) for p, s in zip(points, seg, strict=True) if s])
+        x[seg], g0[seg] = _concentration(a[seg], b[seg], drop, phibar[seg], rule)
+        phi[seg] = 0.5 * (1.0 + np.tanh(0.5 * x[seg]))
+    E_gp = phi @ (w * z)
+    M = 1.0 - ((phi - phibar[:, None]) ** 2 @ w) / (phibar * (1.0 - phibar))
+    tau, E_k, inertial = _velocity(points, phi, rule)
+    panels = np.full(n, float(rule.panels))
+    I1 = regularisation_constants(points[0].rheology).I1
+    kink = (inertial.min(axis=1) < 1.2 * I1) & (inertial.max(axis=1) > I1 / 1.2)
+    if rule.panels < _KINK_PANELS and kink.any():
+        fine = _rule(_KINK_PANELS)
+        k = np.nonzero(kink)[0]
+        phi_f = np.repeat(phibar[k, None], fine.z.size, axis=1)
+        ks = k[seg[k]]
+        if ks.size:
+            drop_f = np.array([_drop(points[int(i)], fine.z) for i in ks])
+            xf = _refine_log_odds(x[ks], g0[ks], drop_f, a[ks], b[ks], rule, fine)
+            phi_f[seg[k]] = 0.5 * (1.0 + np.tanh(0.5 * xf))
+        tau[k], E_k[k], _ = _velocity([points[int(i)] for i in k], phi_f, fine)
+        panels[k] = fine.panels
     return {"E_gp": E_gp, "E_k": E_k, "M": M, "Ri": E_gp / E_k, "stress": tau,
-            "h": h, "panels": np.full(n, float(rule.panels))}
+            "h": np.array([p.depth for p in points]), "panels": panels}
 
 
 def steady_numbers(points: Sequence[Parameters]) -> dict[str, FloatArray]:
@@ -435,7 +511,8 @@ def regime_map(base: Parameters | None = None,
     from .parameters import describe
 
     base = paper_parameters() if base is None else base
-    axes = DEFAULT_AXES if axes is None else axes
+    if axes is None:
+        axes = {k: list(v) for k, v in DEFAULT_AXES.items()}
     if not axes:
         raise InputError("a map needs at least one axis")
     t0 = time.perf_counter()

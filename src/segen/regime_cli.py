@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
         written += save_map_figures(ds, out)
     axes = " x ".join(f"{k} ({len(v)})" for k, v in spec.axes.items())
-    summary = {
+    summary: dict[str, Any] = {
         "name": spec.name, "points": int(ds.attrs["n_points"]), "axes": list(spec.axes),
         "wall_time_s": float(ds.attrs["wall_time_s"]),
         **{f"{k}_range": [float(ds[k].min()), float(ds[k].max())] for k in ("Ri", "M", "Pe")},

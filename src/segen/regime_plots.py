@@ -40,7 +40,7 @@ def _plane(ds: xr.Dataset) -> tuple[xr.Dataset, str, str, str]:
     fixed = {d: ds.sizes[d] // 2 for d in dims[2:]}
     plane = ds.isel(fixed) if fixed else ds
     note = ", ".join(f"{d} = {float(ds[d].values[i]):.4g}" for d, i in fixed.items())
-    return plane, dims[0], dims[1], note
+    return plane, str(dims[0]), str(dims[1]), note
 
 
 def _edges(x: np.ndarray) -> np.ndarray:
@@ -55,8 +55,8 @@ def _pe_contours(ax: Any, x: np.ndarray, y: np.ndarray, pe: np.ndarray) -> None:
     lo, hi = np.nanmin(pe), np.nanmax(pe)
     if not (np.isfinite(lo) and lo > 0 and hi > lo) or min(pe.shape) < 2:
         return
-    levels = [m * 10.0**e for e in range(int(np.floor(np.log10(lo))), int(np.ceil(np.log10(hi))) + 1)
-              for m in (1, 2, 5) if lo < m * 10.0**e < hi]
+    decades = range(int(np.floor(np.log10(lo))), int(np.ceil(np.log10(hi))) + 1)
+    levels = [m * 10.0**e for e in decades for m in (1, 2, 5) if lo < m * 10.0**e < hi]
     if not levels:
         return
     cs = ax.contour(x, y, pe, levels=levels, colors="white", linewidths=0.8)
