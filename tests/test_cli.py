@@ -92,10 +92,12 @@ def test_solver_failure_is_one_line(monkeypatch, capsys):
     def boom(*a, **k):
         raise SolverError("BDF failed at t = 0.5 (step size too small); try Radau", 0.5, "x")
 
-    monkeypatch.setattr(simulation, "simulate", boom)
-    assert main(["run", "--cells", "10"]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "t = 0.5" in err[0]
+    # _integrate: the integration behind both simulate (-o) and run_summary (no file)
+    monkeypatch.setattr(simulation, "_integrate", boom)
+    for args in (["run", "--cells", "10"], ["run", "--cells", "10", "-o", "unused.nc"]):
+        assert main(args) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "t = 0.5" in err[0]
 
 
 def test_info_prints_the_regularisation_table():

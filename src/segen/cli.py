@@ -186,8 +186,7 @@ def _initial(spec: Any, n_cells: int) -> Any:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .io import save, summary_of
-    from .simulation import DEFAULT_CELLS, simulate
+    from .simulation import DEFAULT_CELLS, run_summary, simulate
 
     config = _read_toml(args.config) if args.config else {}
     overrides = {k: getattr(args, k) for k in (
@@ -208,13 +207,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"th = {t:.3g}", refresh=False)
 
     try:
-        ds = simulate(prm, n_cells=n_cells, initial=initial, progress=progress, **run)
+        if args.output:
+            from .io import save, summary_of
+
+            ds = simulate(prm, n_cells=n_cells, initial=initial, progress=progress, **run)
+            save(ds, args.output)
+            s = summary_of(ds)
+        else:  # no file: skip the Dataset and xarray's import (start-up time)
+            s = run_summary(prm, progress=progress, n_cells=n_cells, initial=initial, **run)
     finally:
         if bar is not None:
             bar.close()
-    if args.output:
-        save(ds, args.output)
-    s = summary_of(ds)
     if args.json:
         print(json.dumps(s))
     else:

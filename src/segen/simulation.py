@@ -30,10 +30,9 @@ import math
 import time
 import warnings
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import xarray as xr
 from numpy.typing import ArrayLike
 
 from . import __version__
@@ -52,8 +51,12 @@ from .numbers import (
 from .parameters import Parameters
 from .solver import Integration, SignChange, integrate
 
+if TYPE_CHECKING:  # xarray is imported where the Dataset is built (start-up time)
+    import xarray as xr
+
 __all__ = [
-    "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS", "RUN_OPTIONS",
+    "simulate", "run_summary", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS",
+    "RUN_OPTIONS",
     "check_run_options", "resolved_options",
 ]
 
@@ -165,6 +168,57 @@ def simulate(
     segen.solver.SolverError
         If the integrator fails (the message says when, why and what to try).
     """
+    return _dataset(*_integrate(
+        parameters, n_cells=n_cells, initial=initial, method=method, rtol=rtol, atol=atol,
+        steady_tol=steady_tol, t_max=t_max, outputs_per_decade=outputs_per_decade,
+        max_wall_time=max_wall_time, stress_regularisation=stress_regularisation,
+        progress=progress))
+
+
+def run_summary(
+    parameters: Parameters,
+    progress: Callable[[float], None] | None = None,
+    **options: Any,
+) -> dict[str, Any]:
+    """The summary of :func:`simulate` (what ``segen run`` prints), without the Dataset.
+
+    The same integration and the same numbers as ``summary_of(simulate(...))``; it
+    skips building the ``xarray.Dataset`` (and importing xarray), which is most of
+    the start-up of a short ``segen run``.
+
+    Parameters
+    ----------
+    parameters : Parameters
+        The run.
+    progress : callable, optional
+        Called with th after every step.
+    **options
+        Options of :func:`simulate` (:data:`RUN_OPTIONS`).
+    """
+    unknown = set(options) - set(RUN_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown run option(s) {', '.join(sorted(unknown))} "
+                         f"(known: {', '.join(RUN_OPTIONS)})")
+    full = resolved_options(options)
+    return _record(*_integrate(parameters, progress=progress, **full))[2]
+
+
+def _integrate(
+    parameters: Parameters,
+    *,
+    n_cells: int,
+    initial: str | ArrayLike | Callable[[np.ndarray], ArrayLike],
+    method: str,
+    rtol: float,
+    atol: float | None,
+    steady_tol: float,
+    t_max: float,
+    outputs_per_decade: int,
+    max_wall_time: float | None,
+    stress_regularisation: float,
+    progress: Callable[[float], None] | None,
+) -> tuple[ShearCell, Integration, dict[str, Any]]:
+    """The integration of :func:`simulate`: the model, its result and the options."""
     if not (rtol > 0 and math.isfinite(rtol)):
         raise ValueError(f"rtol = {rtol!r} must be positive")
     if atol is None:
@@ -185,7 +239,7 @@ def simulate(
             f"concentration flux may overshoot [0, 1]; use at least "
             f"{math.ceil(pe_cell * model.n_cells / 2)} cells",
             ResolutionWarning,
-            stacklevel=2,
+            stacklevel=3,  # the caller of simulate or run_summary
         )
     y0 = model.initial_state(initial)
     ts = time_scales(parameters).nondimensional()
@@ -229,7 +283,7 @@ def simulate(
                    steady_tol=steady_tol, t_max=t_max, outputs_per_decade=outputs_per_decade,
                    max_wall_time=max_wall_time, stress_regularisation=stress_regularisation,
                    initial=initial if isinstance(initial, str) else "user profile")
-    return _dataset(model, res, options)
+    return model, res, options
 
 
 #: Options of :func:`simulate` that a config or study file may set, with their types.
@@ -281,6 +335,18 @@ def _budget_residual(dE: np.ndarray, I: np.ndarray, I_abs: np.ndarray, signs: li
 
 
 def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.Dataset:
+    import xarray as xr
+
+    v, coords, _, attrs = _record(model, res, options)
+    ds = xr.Dataset(v, coords=coords)
+    ds.attrs = attrs
+    return ds
+
+
+def _record(
+    model: ShearCell, res: Integration, options: dict[str, Any]
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """Variables, coordinates, summary and attributes of a run (numpy only)."""
     prm = model.parameters
     h, u0, N = model.depth, prm.cell.u0, model.n_cells
     t = res.t
@@ -334,7 +400,6 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
             {"units": "J m-2" if is_energy else "W m-2",
              "long_name": ATTRS[name]["long_name"] + " (dimensional, per unit area)"},
         )
-    ds = xr.Dataset(v, coords=coords)
     mass0, mass1 = float(np.sum(phi[0])), float(np.sum(phi[-1]))
     fq_end = model.face_quantities(res.y[-1])
     phase = res.crossings.get("phase", [])
@@ -381,9 +446,9 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
                                                 (R[:, 2] + R[:, 3])[1:]),
         "gpe_equilibrium_time": equilibrium_time(t[1:], (R[:, 0] - R[:, 1])[1:],
                                                  (np.abs(R[:, 0]) + np.abs(R[:, 1]))[1:]),
-        "budget_residual_gp": float(ds["budget_residual_gp"].values[-1]),
-        "budget_residual_k": float(ds["budget_residual_k"].values[-1]),
-        "budget_residual_ks": float(ds["budget_residual_ks"].values[-1]),
+        "budget_residual_gp": float(v["budget_residual_gp"][1][-1]),
+        "budget_residual_k": float(v["budget_residual_k"][1][-1]),
+        "budget_residual_ks": float(v["budget_residual_ks"][1][-1]),
         "wall_stress": float(fq_end.stress[-1] / prm.cell.p0),
         "inertial_min": float(np.nanmin(fq_end.inertial[1:-1])),
         "inertial_max": float(np.nanmax(fq_end.inertial[1:-1])),
@@ -391,7 +456,7 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
         "phi_max": float(phi.max()),
         "cell_peclet": model.cell_peclet(),
     }
-    ds.attrs = {
+    attrs = {
         "title": "segen shear-cell run",
         "Conventions": "CF-1.8",
         "source": f"segen {__version__}",
@@ -404,4 +469,4 @@ def _dataset(model: ShearCell, res: Integration, options: dict[str, Any]) -> xr.
                                                       "nlu", "n_steps", "status")}),
         "summary": json.dumps(summary),
     }
-    return ds
+    return v, coords, summary, attrs

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from .bdf import BandedBDF
 from .errors import SolverError
+from .roots import bracketed_root
 
 __all__ = ["integrate", "Integration", "SignChange", "SolverError", "METHODS"]
 
@@ -258,11 +259,12 @@ def integrate(
             a = max(t_old, s.t_min)
             if np.sign(s.g(a, dense(a))) == np.sign(g_new):
                 continue
-            from scipy.optimize import brentq  # only when a sign change is bracketed
+            # segen.roots, not scipy.optimize.brentq: importing scipy.optimize would cost
+            # more start-up time than a short run spends integrating
+            def g_of_t(tt: float, s: SignChange = s, d: Any = dense) -> float:
+                return float(s.g(tt, d(tt)))
 
-            crossings[s.name].append(
-                float(brentq(lambda tt, s=s, d=dense: s.g(tt, d(tt)), a, t_new, xtol=1e-12 * t_new))
-            )
+            crossings[s.name].append(bracketed_root(g_of_t, a, t_new, xtol=1e-12 * t_new))
         if progress is not None:
             progress(t_new)
         if solver.status == "finished":
