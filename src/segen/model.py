@@ -25,9 +25,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
@@ -35,6 +35,9 @@ from .grid import Grid
 from .parameters import Parameters
 from .rheology import friction_constants, friction_derivative_scalar, friction_scalar
 from .segregation import evaluate_law, law_constants
+
+if TYPE_CHECKING:  # scipy.sparse only for scipy's integrators (start-up time)
+    import scipy.sparse as sp
 
 __all__ = ["ShearCell", "FaceQuantities", "INITIAL_STATES", "STRESS_I_REG"]
 
@@ -249,12 +252,16 @@ class ShearCell:
     def jacobian(self, t: float, y: FloatArray) -> sp.csc_matrix:
         """Analytic Jacobian ``d rhs / d y`` as a sparse CSC matrix (banded pattern)."""
         ab = self.jacobian_banded(t, y)
+        import scipy.sparse as sp
+
         r, c, s = self._jac_pattern
         n = self.n_unknowns
         return sp.csc_matrix((ab[s, c], (r, c)), shape=(n, n))
 
     def jacobian_sparsity(self) -> sp.csc_matrix:
         """The banded sparsity pattern (for finite-difference Jacobians)."""
+        import scipy.sparse as sp
+
         r, c, _ = self._jac_pattern
         n = self.n_unknowns
         return sp.csc_matrix((np.ones(r.size), (r, c)), shape=(n, n))
