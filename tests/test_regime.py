@@ -71,15 +71,19 @@ def test_map_numbers_are_those_of_segen_numbers():
 
 
 def test_logistic_limit_is_exact():
-    # cE = 0, phibar = 1/2, constant pressure: M = (4/Pe) tanh(Pe/4) (docs/model.md).
+    # cE = 0, phibar = 1/2, constant pressure: phi = 1/(1 + exp(Pe (zh - 1/2))) and
+    # M = (4/Pe) tanh(Pe/4) (segen.steady.logistic_concentration).
     pts = [paper_parameters(mu0=m, size_ratio=r, cE=0.0) for m in (0.45, 0.8, 1.6)
            for r in (1.2, 2.0, 3.0)]
     got = steady_numbers(pts)
+    z = np.linspace(0.0, 1.0, 400_001)
     for i, p in enumerate(pts):
         pe = peclet(p)
         assert got["M"][i] == pytest.approx(4.0 / pe * math.tanh(pe / 4.0), abs=1e-9)
-        # E_gp of the symmetric profile: int phi zh dzh with phi(zh) = 1 - phi(1 - zh)
-        assert got["E_gp"][i] < 0.25
+        # E_gp = int phi zh dzh of the logistic profile, by Simpson's rule on a fine grid
+        f = z * 0.5 * (1.0 - np.tanh(0.5 * pe * (z - 0.5)))
+        simpson = (f[0] + f[-1] + 4 * f[1:-1:2].sum() + 2 * f[2:-1:2].sum()) * (z[1] / 3)
+        assert got["E_gp"][i] == pytest.approx(simpson, abs=1e-10)
 
 
 def test_no_segregation_at_equal_sizes():

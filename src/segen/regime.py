@@ -1,7 +1,7 @@
 """Regime maps: Ri, M, Pe, Sc and Pe_sr of the steady state over a grid of parameters.
 
-A map point is the semi-analytic steady state of :mod:`segen.steady` (docs/model.md,
-"Semi-analytic steady state"), evaluated for many parameter sets at once. The physics
+A map point is the semi-analytic steady state of :mod:`segen.steady`, evaluated for
+many parameter sets at once (docs/regime.md describes the method and its accuracy). The physics
 is that module's, called, not rewritten: the potential ``G`` and the pressure drop of
 the concentration profile (:func:`segen.steady.potential_G`, ``_drop``,
 ``_pressure``), the inverse of mu(I) (:func:`segen.rheology.inverse_friction`), the
@@ -17,9 +17,10 @@ mean diameter (:func:`segen.segregation.mean_diameter`) and the numbers of
 * the composite Gauss-Legendre rule has as many panels as the sharpest profile of the
   point needs, ``ceil(Lambda (a + b) / 3)`` panels of 8 nodes (between 8 and 400, the
   number :mod:`segen.steady` always uses), where ``Lambda (a + b)`` bounds the
-  steepest log-odds slope ``|dx/dzh|`` of the profile. With that rule the map agrees
-  with :func:`segen.steady.steady_state` to about 1e-8 (relative), see
-  ``tests/test_regime.py``.
+  steepest log-odds slope ``|dx/dzh|`` of the profile; a kinked shear rate (I crossing
+  I1 inside the layer) gets its velocity again on 128 panels. The map agrees with
+  :func:`segen.steady.steady_state` to 1e-10 in E_gp and M and 2e-6 in E_k and Ri
+  (``tests/test_regime.py``).
 
 :func:`regime_map` returns an :class:`xarray.Dataset` on the grid's axes;
 :mod:`segen.regime_plots` draws it and ``segen map`` writes both.
@@ -140,8 +141,8 @@ def panels_for(parameters: Parameters) -> int:
 
     ``Lambda (a + b)`` with ``Lambda = cB rho g h / (cA p0)``, ``a = R - 1`` and
     ``b = cE (R - 1)^2`` bounds ``|dx/dzh|`` of the log-odds ``x`` of the profile
-    (docs/model.md, semi-analytic steady state); a panel per 3 units of x keeps the
-    quadrature of :mod:`segen.steady`'s integrals accurate to about 1e-8.
+    (docs/regime.md); a panel per 3 units of x keeps the concentration integrals
+    accurate to about 1e-10.
     """
     from .steady import _ab
 
@@ -215,7 +216,7 @@ def _stress(rheology: Any, pref_p: FloatArray, scale: FloatArray, h: FloatArray,
             u0: FloatArray, rule: _Rule) -> FloatArray:
     """Uniform stress tau [Pa] with ``u(h; tau) = u0`` for a batch (velocity-driven top).
 
-    ``u(h) = h int I(tau / (mubar/mu p)) sqrt(p/rho)/dbar dzh`` (docs/model.md) is
+    ``u(h) = h int I(tau / (mubar/mu p)) sqrt(p/rho)/dbar dzh`` (docs/regime.md) is
     increasing in tau; Newton on ``ln tau`` with ``dI/dmu = 1/mu'(I)``, safeguarded
     by bisection (in ``ln tau``) on a bracket that starts as
     :func:`segen.steady.steady_velocity`'s.
@@ -313,7 +314,7 @@ def _refine_log_odds(x: FloatArray, g0: FloatArray, drop_fine: FloatArray, a: Fl
 def _velocity(points: Sequence[Parameters], phi: FloatArray,
               rule: _Rule) -> tuple[FloatArray, FloatArray, FloatArray]:
     """tau [Pa], E_k [1] and the inertial number at the nodes, for points sharing a
-    rheology, from their steady phi at the nodes (docs/model.md: uniform stress,
+    rheology, from their steady phi at the nodes (docs/regime.md: uniform stress,
     ``du/dz = I sqrt(p/rho)/dbar``, ``u(h) = u0`` or ``tau = mu0 p0``)."""
     from .numbers import froude
     from .rheology import inverse_friction
@@ -406,7 +407,8 @@ def steady_numbers(points: Sequence[Parameters]) -> dict[str, FloatArray]:
     Notes
     -----
     Points are grouped by rheology and quadrature size and solved in batches
-    (module notes). Agreement with :func:`segen.steady.steady_state` is about 1e-8.
+    (module notes). Agreement with :func:`segen.steady.steady_state`: 1e-10 in
+    E_gp and M, 2e-7 in tau, 2e-6 in E_k and Ri (docs/regime.md).
     """
     from .numbers import peclet, schmidt
 
