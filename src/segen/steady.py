@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import brentq
 
 from .numbers import froude
 from .parameters import Parameters
@@ -161,6 +160,8 @@ def steady_concentration(parameters: Parameters, zh: ArrayLike | None = None) ->
     span = float(dq.max()) + 1.0
     g_mid = float(potential_G(math.log(phibar / (1 - phibar)), a, b))
     lo, hi = g_mid - 2 * span - 50.0, g_mid + 2 * span + 50.0
+    from scipy.optimize import brentq  # here: segen map uses this module without it
+
     g0 = brentq(mass_gap, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=500)
     x = _invert_G(g0 - dz, a, b)
     return 0.5 * (1.0 + np.tanh(0.5 * x))
@@ -206,6 +207,8 @@ def steady_velocity(
         lo, hi = 1e-12 * c.p0, 10.0 * c.p0
         while top_speed(hi) < c.u0:
             hi *= 10.0
+        from scipy.optimize import brentq
+
         tau = float(brentq(lambda t: top_speed(t) - c.u0, lo, hi, xtol=1e-14 * c.p0, rtol=1e-15))
     else:
         tau = c.mu0 * c.p0
