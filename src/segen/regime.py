@@ -1,12 +1,14 @@
 """Regime maps: Ri, M, Pe, Sc and Pe_sr of the steady state over a grid of parameters.
 
-A map point is the semi-analytic steady state of :mod:`segen.steady`, evaluated for
-many parameter sets at once (docs/regime.md describes the method and its accuracy). The physics
-is that module's, called, not rewritten: the potential ``G`` and the pressure drop of
-the concentration profile (:func:`segen.steady.potential_G`, ``_drop``,
-``_pressure``), the inverse of mu(I) (:func:`segen.rheology.inverse_friction`), the
-mean diameter (:func:`segen.segregation.mean_diameter`) and the numbers of
-:mod:`segen.numbers`. What is new here is numerics only:
+A map point is the semi-analytic steady state of :mod:`segen.steady` (docs/model.md,
+section 10), evaluated for many parameter sets at once; docs/regime.md describes the
+method and its accuracy. The physics is that module's, called, not rewritten: the
+potential ``G`` and the pressure drop of the concentration profile
+(:func:`segen.steady.potential_G`, ``_drop``, ``_lam``), the pressure
+(:func:`segen.model.pressure_profile`), the friction average, inertial number and
+inverse of mu(I) (:mod:`segen.rheology`), the mean diameter
+(:func:`segen.segregation.mean_diameter`) and the numbers of :mod:`segen.numbers`.
+What is new here is numerics only:
 
 * the two scalar root finds of :func:`segen.steady.steady_state` (the constant
   ``G(phi(0))`` fixed by the mass, and the wall stress tau fixed by the plate speed)
@@ -144,12 +146,11 @@ def panels_for(parameters: Parameters) -> int:
     (docs/regime.md); a panel per 3 units of x keeps the concentration integrals
     accurate to about 1e-10.
     """
-    from .steady import _ab
+    from .steady import _ab, _lam
 
-    m, cl, c = parameters.material, parameters.closures, parameters.cell
     a, b = _ab(parameters)
-    lam = cl.cB * m.grain_density * m.gravity * parameters.depth / (cl.cA * c.p0)
-    if c.pressure == "lithostatic":
+    lam = _lam(parameters)
+    if parameters.cell.pressure == "lithostatic":
         # The shear rate has a kink where mu(z) crosses mu(I1) (a creeping layer below),
         # and the quadrature error there decays only algebraically: use steady's rule.
         return _MAX_PANELS
@@ -316,20 +317,22 @@ def _velocity(points: Sequence[Parameters], phi: FloatArray,
     """tau [Pa], E_k [1] and the inertial number at the nodes, for points sharing a
     rheology, from their steady phi at the nodes (docs/regime.md: uniform stress,
     ``du/dz = I sqrt(p/rho)/dbar``, ``u(h) = u0`` or ``tau = mu0 p0``)."""
+    from .model import pressure_profile
     from .numbers import froude
-    from .rheology import inverse_friction
+    from .rheology import bidisperse_friction, inertial_number, inverse_friction
     from .segregation import mean_diameter
-    from .steady import _pressure
 
     z, w = rule.z, rule.w
     col = np.array([[p.material.chi_mu, p.material.d_large, p.material.size_ratio,
                      p.material.grain_density, p.depth, p.cell.u0, p.cell.mu0, p.cell.p0]
                     for p in points]).T
     chi, d_large, R, rho, h, u0, mu0, p0 = (c for c in col)
-    pressure = np.array([_pressure(p, z) for p in points])
-    pref = (1.0 - chi[:, None] * phi) / (1.0 - chi[:, None])  # mubar = pref mu
+    # as segen.steady.steady_velocity, with per-point constants as columns (the laws
+    # are elementwise arithmetic)
+    pressure = np.array([pressure_profile(p, z) for p in points])
+    pref = bidisperse_friction(1.0, phi, chi[:, None])  # mubar/mu
     dbar = mean_diameter(phi, d_large[:, None], R[:, None])
-    scale = np.sqrt(pressure / rho[:, None]) / dbar
+    scale = 1.0 / inertial_number(1.0, dbar, pressure, rho[:, None])
     rheology = points[0].rheology
     v = np.array([p.cell.top == "velocity" for p in points])
     tau = mu0 * p0  # stress-driven top
