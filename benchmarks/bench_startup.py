@@ -61,6 +61,8 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5, help="repeats of help and run")
     ap.add_argument("--map-repeat", type=int, default=3, help="repeats of the map")
     args = ap.parse_args()
+    if args.repeat < 1 or args.map_repeat < 1:
+        ap.error("--repeat and --map-repeat must be at least 1")
     segen = _segen()
     out = Path(tempfile.mkdtemp(prefix="segen-bench-"))
     cases = [
@@ -73,8 +75,9 @@ def main() -> int:
          segen + ["map", "-o", str(out / "map")], args.map_repeat),
     ]
     print(f"segen start-up benchmark: {' '.join(segen)}")
+    load_before = os.getloadavg()
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}; "
-          f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+          f"load average before: {' '.join(f'{x:.2f}' for x in load_before)}")
     rows = []
     try:
         for key, label, cmd, n in cases:
@@ -85,7 +88,13 @@ def main() -> int:
                   f"{statistics.median(cpus):6.3f} s ({n} runs)", flush=True)
     finally:
         shutil.rmtree(out, ignore_errors=True)
-    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    load_after = os.getloadavg()
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in load_after)}")
+    busy = max(load_before[0], load_after[0]) > (os.cpu_count() or 1)
+    if busy:
+        print("note: the load average exceeded the number of cores, so the wall times "
+              "include waiting for a core; these processes are single-threaded, and on "
+              "an idle machine their wall time is close to their CPU time")
     print("\nbounds of issue 10 (median wall time):")
     ok = True
     for key, label, _, walls, cpus in rows:
@@ -94,8 +103,9 @@ def main() -> int:
         med = statistics.median(walls)
         verdict = "holds" if med < BOUNDS[key] else "NOT MET"
         ok &= med < BOUNDS[key]
+        cpu = statistics.median(cpus)
         print(f"  {label:<48} {med:6.3f} s < {BOUNDS[key]:g} s: {verdict} "
-              f"(CPU {statistics.median(cpus):.3f} s)")
+              f"(CPU {cpu:.3f} s{', under the bound' if cpu < BOUNDS[key] else ''})")
     return 0 if ok else 1
 
 
