@@ -9,6 +9,7 @@ Figures are :class:`matplotlib.figure.Figure` objects made without :mod:`pyplot`
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -41,6 +42,22 @@ def _plane(ds: xr.Dataset) -> tuple[xr.Dataset, str, str, str]:
     plane = ds.isel(fixed) if fixed else ds
     note = ", ".join(f"{d} = {float(ds[d].values[i]):.4g}" for d, i in fixed.items())
     return plane, str(dims[0]), str(dims[1]), note
+
+
+def _fixed_note(ds: xr.Dataset) -> str:
+    """phibar, the pressure mode and the top condition of the base, unless on an axis."""
+    try:
+        cell = json.loads(ds.attrs["parameters"])["cell"]
+    except (KeyError, ValueError, TypeError):
+        return ""
+    dims = set(ds["Ri"].dims)
+    parts = []
+    if "phi_mean" not in dims:
+        parts.append(f"phibar = {cell['phi_mean']:g}")
+    for key in ("pressure", "top"):
+        if key not in dims:
+            parts.append(f"{key} {cell[key]}")
+    return ", ".join(parts)
 
 
 def _edges(x: np.ndarray) -> np.ndarray:
@@ -93,8 +110,9 @@ def map_figure(ds: xr.Dataset) -> Figure:
         ax.set_xlabel(_label(ds, xdim))
         ax.set_title(title, fontsize="medium")
     axes[0].set_ylabel(_label(ds, ydim))
+    fixed = _fixed_note(ds)
     suptitle = "Steady state (semi-analytic); white lines: Pe"
-    fig.suptitle(suptitle + (f"; {note}" if note else ""), fontsize="medium")
+    fig.suptitle("; ".join(t for t in (suptitle, fixed, note) if t), fontsize="medium")
     return fig
 
 
