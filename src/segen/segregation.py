@@ -17,6 +17,8 @@ Utter & Behringer (2004), Phys. Rev. E 69, 031308 (shear-induced diffusivity).
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import cache
+from typing import Any
 
 import numpy as np
 from numba import njit, vectorize
@@ -105,9 +107,14 @@ def diffusivity_law(shear_rate: float, dbar: float, cA: float) -> float:
     return cA * abs(shear_rate) * dbar * dbar
 
 
-# It calls two other laws, so arrays go through a ufunc compiled from it (not .py_func).
-_segregation_velocity_ufunc = vectorize(["float64(" + ", ".join(["float64"] * 9) + ")"],
-                                        cache=True)(segregation_velocity_law.py_func)
+@cache
+def _segregation_velocity_ufunc() -> Any:
+    """The law as a ufunc (it calls two other laws, so arrays go through a ufunc
+    compiled from it, not .py_func); built on first use, because ``vectorize`` with a
+    signature compiles (or loads from the cache) at once, and at import it would make
+    every ``import segen.segregation`` pay numba's set-up (start-up time)."""
+    return vectorize(["float64(" + ", ".join(["float64"] * 9) + ")"],
+                     cache=True)(segregation_velocity_law.py_func)
 
 
 def _f64(x: ArrayLike) -> FloatArray:
@@ -195,7 +202,7 @@ def segregation_velocity_trewhela2021(
     ----------
     Trewhela, Ancey & Gray (2021), J. Fluid Mech. 916, A55.
     """
-    return _f64(_segregation_velocity_ufunc(_f64(shear_rate), _f64(dbar), _f64(pressure),
+    return _f64(_segregation_velocity_ufunc()(_f64(shear_rate), _f64(dbar), _f64(pressure),
                                             _f64(phi), size_ratio, cB, cE, grain_density,
                                             gravity))
 
