@@ -6,12 +6,15 @@
 ``segen info``   the parameter table and the regularisation choices
 ``segen map``    regime maps of the steady state (:mod:`segen.regime_cli`)
 
-Every bad input and every solver failure ends in one line on stderr and a non-zero
-exit status (2 for bad input, 1 for a failed computation), never a traceback.
+Errors by kind: bad input (:class:`segen.errors.InputError`: a value out of range, a
+malformed file, an unknown option) ends in one line on stderr and exit status 2; any
+other failure of a computation (a solver failure, a failed root find, a run of a study
+that failed) in one line saying what to try and exit status 1; never a traceback
+(set ``SEGEN_TRACEBACK=1`` to see one).
 
-Start-up: this module imports only the standard library, :mod:`segen.parameters` and
-:mod:`segen.errors`; numpy, scipy, numba, xarray and matplotlib are imported inside the
-command that needs them, so that ``segen --help`` answers at once.
+Start-up: this module imports only the standard library and light segen modules;
+numpy, scipy, numba, xarray and matplotlib are imported inside the command that needs
+them, so that ``segen --help`` answers at once.
 """
 
 from __future__ import annotations
@@ -19,39 +22,46 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tomllib
 import warnings
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, NoReturn
 
 from . import __version__
-from .errors import SolverError, StudyError
+from .errors import InputError
+from .options import INITIAL_STATES, RunOptions, option_help
 from .parameters import REGULARISATIONS, Parameters, describe, paper_parameters
 
-__all__ = ["main", "run_config"]
+__all__ = ["main", "run_config", "RUN_KEYS"]
 
-RUN_KEYS = ("cells", "initial", "method", "rtol", "atol", "steady_tol", "t_max", "max_wall_time")
-
-
-class UsageError(Exception):
-    """Bad input from the user (exit status 2)."""
+#: How a field of RunOptions is spelled as a flag (``--cells``) and a ``[run]`` key,
+#: where that differs from the field's name.
+_SPELLING = {"n_cells": "cells"}
+#: ``[run]`` key (and flag dest) -> field of :class:`segen.options.RunOptions`: one per
+#: field, derived from the dataclass, so a new option gets its flag and key with it.
+RUN_KEYS = {_SPELLING.get(name, name): name for name in RunOptions.names()}
+#: Flags that change a physical parameter -> (group, field) of segen.parameters.
+_PARAMETER_FLAGS = {
+    "mu0": ("cell", "mu0"), "size_ratio": ("material", "size_ratio"),
+    "phi_mean": ("cell", "phi_mean"), "pressure": ("cell", "pressure"),
+    "top": ("cell", "top"), "rheology": ("rheology", "regularisation"),
+}
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{message} (see '{self.prog} --help')")
+        raise InputError(f"{message} (see '{self.prog} --help')")
 
 
-def _positive_int(text: str) -> int:
+def _int(text: str) -> int:
     try:
-        v = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 2:
-        raise argparse.ArgumentTypeError(f"{v} must be at least 2")
-    return v
 
 
 def _float(text: str) -> float:
@@ -70,20 +80,24 @@ def _add_model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mu0", type=_float, help="wall friction coefficient mu0 (sets h) [1]")
     p.add_argument("--size-ratio", type=_float, help="size ratio R = d_l/d_s [1]")
     p.add_argument("--phi-mean", type=_float, help="mean small-grain concentration [1]")
-    p.add_argument("--cells", type=_positive_int, help="number of cells (default 200)")
-    p.add_argument("--initial", help="graded (default), mixed, inverse, or a .npy/.txt file "
-                   "of cell values of phi")
     p.add_argument("--pressure", choices=("constant", "lithostatic"))
     p.add_argument("--top", choices=("velocity", "stress"), help="top boundary condition")
     p.add_argument("--rheology", choices=REGULARISATIONS, help="mu(I) regularisation choice")
-    p.add_argument("--method", choices=("BandedBDF", "BDF", "Radau", "LSODA"),
-                   help="stiff integrator (default BandedBDF: scipy's BDF algorithm with "
-                   "compiled banded linear algebra)")
-    p.add_argument("--rtol", type=_float, help="relative tolerance (default 1e-8)")
-    p.add_argument("--atol", type=_float, help="absolute tolerance (default rtol/100)")
-    p.add_argument("--steady-tol", type=_float, help="accuracy wanted of the steady fields "
-                   "(default 1e-9)")
-    p.add_argument("--t-max", type=_float, help="time limit in h/u0 (default 1e8)")
+    _add_run_options(p)
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """One flag per field of :class:`segen.options.RunOptions`, typed by its metadata."""
+    for f in fields(RunOptions):
+        key = _SPELLING.get(f.name, f.name)
+        flag, meta = "--" + key.replace("_", "-"), f.metadata
+        text = option_help(f.name).replace("%", "%%")
+        if f.name == "initial":
+            p.add_argument(flag, help=text + ", or a .npy/.txt file of cell values of phi")
+        elif meta["choices"] is not None:
+            p.add_argument(flag, choices=meta["choices"], help=text)
+        else:
+            p.add_argument(flag, type=_int if meta["kind"] is int else _float, help=text)
 
 
 def _build_parser() -> _Parser:
@@ -98,7 +112,8 @@ def _build_parser() -> _Parser:
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     paper = sub.add_parser("paper", help="reproduce the paper's study (18 runs, figures, report)")
     paper.add_argument("-o", "--output", type=Path, default=Path("results"))
-    paper.add_argument("--cells", type=_positive_int, help="override the study resolution")
+    paper.add_argument("--cells", type=_int, help="override the study resolution: "
+                       + option_help("n_cells"))
     paper.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     paper.add_argument("--dask", help="run on a Dask scheduler at this address ('local' "
                        "starts a local cluster)")
@@ -119,82 +134,87 @@ def _read_toml(path: Path) -> dict[str, Any]:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
-        raise UsageError(f"config file {str(path)!r} not found") from None
+        raise InputError(f"config file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+        raise InputError(f"config file {str(path)!r} is not valid TOML: {e}") from None
 
 
 def run_config(
     config: dict[str, Any], overrides: dict[str, Any]
-) -> tuple[Parameters, dict[str, Any]]:
+) -> tuple[Parameters, RunOptions]:
     """Parameters and run options from a config mapping and flag overrides.
 
-    ``config`` has optional tables ``material``, ``rheology``, ``closures``, ``cell``
-    (fields of the dataclasses of :mod:`segen.parameters`) and ``run``
-    (:data:`RUN_KEYS`); ``overrides`` use flag names (``mu0``, ``size_ratio``...).
+    Parameters
+    ----------
+    config : dict
+        Optional tables ``material``, ``rheology``, ``closures``, ``cell`` (fields of
+        the dataclasses of :mod:`segen.parameters`) and ``run`` (the keys of
+        :data:`RUN_KEYS`: the fields of :class:`segen.options.RunOptions`, with
+        ``cells`` for ``n_cells``).
+    overrides : dict
+        Flag values by flag name (``mu0``, ``size_ratio``, ``cells``, ``rtol``...);
+        None means not given.
+
+    Returns
+    -------
+    (Parameters, RunOptions)
+
+    Raises
+    ------
+    InputError
+        For an unknown table or key, a wrong type or a value out of range.
     """
     unknown = set(config) - {"material", "rheology", "closures", "cell", "run"}
     if unknown:
-        raise UsageError(f"unknown config table(s): {', '.join(sorted(unknown))}")
+        raise InputError(f"unknown config table(s): {', '.join(sorted(unknown))}")
     for g in ("material", "rheology", "closures", "cell", "run"):
         if not isinstance(config.get(g, {}), dict):
-            raise UsageError(f"config: [{g}] must be a table")
+            raise InputError(f"config: [{g}] must be a table")
     groups = {g: dict(config.get(g, {})) for g in ("material", "rheology", "closures", "cell")}
     run = dict(config.get("run", {}))
     bad = set(run) - set(RUN_KEYS)
     if bad:
-        raise UsageError(f"unknown [run] key(s): {', '.join(sorted(bad))}")
-    flag_to_field = {
-        "mu0": ("cell", "mu0"), "size_ratio": ("material", "size_ratio"),
-        "phi_mean": ("cell", "phi_mean"), "pressure": ("cell", "pressure"),
-        "top": ("cell", "top"), "rheology": ("rheology", "regularisation"),
-    }
+        raise InputError(f"unknown [run] key(s): {', '.join(sorted(bad))} "
+                         f"(known: {', '.join(RUN_KEYS)})")
+    options = {RUN_KEYS[k]: v for k, v in run.items()}
     for flag, value in overrides.items():
         if value is None:
             continue
-        if flag in flag_to_field:
-            g, f = flag_to_field[flag]
+        if flag in _PARAMETER_FLAGS:
+            g, f = _PARAMETER_FLAGS[flag]
             groups[g][f] = value
         elif flag in RUN_KEYS:
-            run[flag] = value
-    from .simulation import check_run_options
-
-    check_run_options({("n_cells" if k == "cells" else k): v for k, v in run.items()
-                       if not (k == "initial" and v is None)})
+            options[RUN_KEYS[flag]] = value
+    initial = options.get("initial")
+    if isinstance(initial, str) and initial not in INITIAL_STATES:
+        options["initial"] = _profile_file(initial)
+    run_options = RunOptions.from_mapping(options)
     base = paper_parameters().to_dict()
     for g, vals in groups.items():
         base[g].update(vals)
-    return Parameters.from_dict(base), run
+    return Parameters.from_dict(base), run_options
 
 
-def _initial(spec: Any, n_cells: int) -> Any:
-    if spec is None or spec in ("graded", "mixed", "inverse"):
-        return spec or "graded"
+def _profile_file(spec: str) -> Any:
+    """The cell values of phi in a .npy or text file (RunOptions checks their number)."""
     import numpy as np
 
-    path = Path(str(spec))
+    path = Path(spec)
     if not path.exists():
-        raise UsageError(f"--initial {spec!r} is neither graded, mixed, inverse nor a file")
+        raise InputError(f"--initial {spec!r} is neither {', '.join(INITIAL_STATES)} nor a file")
     try:
         arr = np.load(path) if path.suffix == ".npy" else np.loadtxt(path)
     except (OSError, ValueError) as e:
-        raise UsageError(f"cannot read initial profile {str(path)!r}: {e}") from None
-    arr = np.asarray(arr, dtype=float).ravel()
-    if arr.size != n_cells:
-        raise UsageError(f"initial profile has {arr.size} values, but --cells is {n_cells}")
-    return arr
+        raise InputError(f"cannot read initial profile {str(path)!r}: {e}") from None
+    return np.asarray(arr, dtype=float).ravel()
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .simulation import DEFAULT_CELLS, run_summary, simulate
+    from .simulation import run_summary, simulate
 
     config = _read_toml(args.config) if args.config else {}
-    overrides = {k: getattr(args, k) for k in (
-        "mu0", "size_ratio", "phi_mean", "pressure", "top", "rheology", "cells", "initial",
-        "method", "rtol", "atol", "steady_tol", "t_max")}
-    prm, run = run_config(config, overrides)
-    n_cells = int(run.pop("cells", DEFAULT_CELLS))
-    initial = _initial(run.pop("initial", None), n_cells)
+    overrides = {k: getattr(args, k) for k in (*_PARAMETER_FLAGS, *RUN_KEYS)}
+    prm, options = run_config(config, overrides)
     bar = None
     progress = None
     if not (args.quiet or args.json) and sys.stderr.isatty():
@@ -210,11 +230,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.output:
             from .io import save, summary_of
 
-            ds = simulate(prm, n_cells=n_cells, initial=initial, progress=progress, **run)
+            ds = simulate(prm, options, progress=progress)
             save(ds, args.output)
             s = summary_of(ds)
         else:  # no file: skip the Dataset and xarray's import (start-up time)
-            s = run_summary(prm, progress=progress, n_cells=n_cells, initial=initial, **run)
+            s = run_summary(prm, options, progress=progress)
     finally:
         if bar is not None:
             bar.close()
@@ -255,7 +275,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     for name, sym, val, units, long in describe(prm):
         print(f"  {name:<32} {sym:<8} {val!s:<22} {units:<7} {long}")
     print(f"  {'depth h (derived)':<32} {'h':<8} {prm.depth:<22.6g} {'m':<7}")
-    print("\nRegularisation of mu(I) (MODEL.md section 3)")
+    print("\nRegularisation of mu(I) (docs/model.md section 5)")
     print(f"  {'choice':<12} {'I1':>12} {'A':>12} {'value jump':>12} {'slope jump':>12}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -270,21 +290,34 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
+    from .report import write_report
     from .study import load_study, paper_study_path, run_study
 
     path = paper_study_path() if paper else args.study
     study = load_study(path)
     out = args.output or Path(study.output or "results")
-    overrides = {"cells": getattr(args, "cells", None)}
-    result = run_study(study, out, jobs=args.jobs, dask=args.dask, **overrides)
-    print(f"{study.name}: {len(result.get('rows', []))} runs "
-          f"(+{len(result.get('check_rows', []))} resolution checks) in "
-          f"{result['elapsed_s']:.1f} s; report: {result['report']}")
+    result = run_study(study, out, jobs=args.jobs, dask=args.dask,
+                       cells=getattr(args, "cells", None))
+    report = write_report(result)["report"] if result.rows else None
+    print(f"{study.name}: {len(result.rows)} runs (+{len(result.check_rows)} resolution "
+          f"checks) in {result.elapsed_s:.1f} s; report: {report or 'none (no finished run)'}")
+    result.raise_for_failures()
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``segen`` console script."""
+    """Entry point of the ``segen`` console script.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 done, 1 a computation failed, 2 bad input, 130 interrupted.
+    """
     parser = _build_parser()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", category=FutureWarning)
@@ -303,24 +336,34 @@ def main(argv: Sequence[str] | None = None) -> int:
 
                 return run_map(args)
             return _cmd_study(args, paper=args.command == "paper")
-        except UsageError as e:
+        except InputError as e:
             print(f"segen: error: {e}", file=sys.stderr)
             return 2
-        except ValueError as e:
-            print(f"segen: error: {e}", file=sys.stderr)
-            return 2
-        except SolverError as e:
-            print(f"segen: solver failed: {e}", file=sys.stderr)
-            return 1
-        except StudyError as e:
-            print(f"segen: {e}", file=sys.stderr)
-            return 1
         except KeyboardInterrupt:
             print("segen: interrupted", file=sys.stderr)
             return 130
-        except OSError as e:
-            print(f"segen: error: {e}", file=sys.stderr)
+        except Exception as e:  # a failure of the computation, not of the input
+            if os.environ.get("SEGEN_TRACEBACK"):
+                raise
+            print(f"segen: {_failure_text(e)}", file=sys.stderr)
             return 1
+
+
+def _failure_text(e: Exception) -> str:
+    """One line for a failed computation: what failed, and what to try."""
+    from .solver import SolverError
+    from .study import StudyError
+
+    if isinstance(e, SolverError):  # its message already says what to try
+        return f"solver failed: {e}"
+    if isinstance(e, StudyError):
+        return str(e)
+    if isinstance(e, OSError):
+        return f"error: {e} (check the path and its permissions)"
+    msg = str(e).splitlines()[0] if str(e) else ""
+    return (f"the computation failed ({type(e).__name__}: {msg}); try other run options "
+            "(a smaller rtol, another method, more cells); if it persists, rerun with "
+            "SEGEN_TRACEBACK=1 and report the traceback")
 
 
 def _one_line_warning(message: Any, category: Any, filename: str, lineno: int,

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .bdf import BandedBDF
-from .errors import SolverError
+from .errors import InputError
 from .roots import bracketed_root
 
 __all__ = ["integrate", "Integration", "SignChange", "SolverError", "METHODS"]
@@ -54,6 +54,19 @@ _LOB_W_END, _LOB_W_IN = 1.0 / 12.0, 5.0 / 12.0
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(3)
 _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
+
+
+class SolverError(RuntimeError):
+    """The integrator failed; the message names the time reached, the reason and a remedy."""
+
+    def __init__(self, message: str, t_reached: float = float("nan"), reason: str = "") -> None:
+        super().__init__(message)
+        self.t_reached = t_reached
+        self.reason = reason
+
+    def __reduce__(self) -> tuple[type, tuple[str, float, str]]:
+        # picklable, so that a failure in a worker process arrives intact
+        return (SolverError, (str(self), self.t_reached, self.reason))
 
 
 @dataclass(frozen=True)
@@ -170,7 +183,7 @@ def integrate(
         If the integrator fails.
     """
     if method not in METHODS:
-        raise ValueError(f"method {method!r} is not one of {', '.join(METHODS)}")
+        raise InputError(f"method {method!r} is not one of {', '.join(METHODS)}")
     y0 = np.asarray(y0, dtype=float)
     opts: dict[str, Any] = dict(rtol=rtol, atol=atol)
     if first_step is not None:
