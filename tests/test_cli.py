@@ -123,7 +123,8 @@ def test_an_internal_value_error_is_a_failure_not_bad_input(monkeypatch, capsys)
     def no_bracket(*a, **k):
         raise ValueError("f(a) and f(b) must have different signs")
 
-    monkeypatch.setattr(simulation, "simulate", no_bracket)
+    # _integrate: the integration behind both simulate (-o) and run_summary (no file)
+    monkeypatch.setattr(simulation, "_integrate", no_bracket)
     assert main(["run", "--cells", "10"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "different signs" in err[0] and "try" in err[0]
@@ -137,7 +138,7 @@ def test_input_error_from_deep_inside_is_bad_input(monkeypatch, capsys):
     def refuse(*a, **k):
         raise InputError("initial profile must be finite and within [0, 1]")
 
-    monkeypatch.setattr(simulation, "simulate", refuse)
+    monkeypatch.setattr(simulation, "_integrate", refuse)  # as above
     assert main(["run", "--cells", "10"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["segen: error: initial profile must be finite and within [0, 1]"]
