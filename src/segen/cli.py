@@ -31,7 +31,6 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any, NoReturn
 
-from . import __version__
 from .errors import InputError
 from .options import INITIAL_STATES, RunOptions, option_help
 from .parameters import REGULARISATIONS, Parameters, describe, paper_parameters
@@ -50,6 +49,21 @@ _PARAMETER_FLAGS = {
     "phi_mean": ("cell", "phi_mean"), "pressure": ("cell", "pressure"),
     "top": ("cell", "top"), "rheology": ("rheology", "regularisation"),
 }
+
+
+class _VersionAction(argparse.Action):
+    """``--version``, reading the version only when asked (importlib.metadata is slow)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: Any = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        from . import __version__
+
+        print(f"segen {__version__}")
+        parser.exit()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -103,7 +117,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 def _build_parser() -> _Parser:
     parser = _Parser(prog="segen", description="Energetics of particle-size segregation "
                      "in a sheared bidisperse granular layer.")
-    parser.add_argument("--version", action="version", version=f"segen {__version__}")
+    parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     run = sub.add_parser("run", help="integrate one shear-cell run to steady state")
     _add_model_options(run)
