@@ -202,6 +202,12 @@ def test_figures(tmp_path):
     paths = save_map_figures(ds, tmp_path)
     assert [p.name for p in paths] == ["map_M_Ri.png", "Ri_vs_Pe_sr.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
+    # an axis of choices is drawn at positions labelled by the choice
+    ds = regime_map(paper_parameters(), {"pressure": ["constant", "lithostatic"],
+                                         "mu0": [0.6, 0.9]})
+    fig = map_figure(ds)
+    labels = [t.get_text() for t in fig.axes[0].get_xticklabels()]
+    assert labels == ["constant", "lithostatic"]
 
 
 def _segen(*args: str, cwd=None) -> subprocess.CompletedProcess:

@@ -60,6 +60,14 @@ def _fixed_note(ds: xr.Dataset) -> str:
     return ", ".join(parts)
 
 
+def _positions(values: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Numeric coordinates as they are; choices (``pressure``...) at 0, 1, ... with labels."""
+    try:
+        return np.asarray(values, dtype=float), []
+    except ValueError:
+        return np.arange(len(values), dtype=float), [str(v) for v in values]
+
+
 def _edges(x: np.ndarray) -> np.ndarray:
     if x.size == 1:
         return np.array([x[0] - 0.5, x[0] + 0.5])
@@ -91,8 +99,8 @@ def map_figure(ds: xr.Dataset) -> Figure:
     plane, xdim, ydim, note = _plane(ds)
     if len(ds["Ri"].dims) < 2:
         raise ValueError("a map figure needs two axes; this map has one")
-    x = np.asarray(plane[xdim].values, dtype=float)
-    y = np.asarray(plane[ydim].values, dtype=float)
+    x, xticks = _positions(plane[xdim].values)
+    y, yticks = _positions(plane[ydim].values)
     fig = Figure(figsize=(10.0, 4.2), layout="constrained")
     axes = fig.subplots(1, 2, sharey=True)
     pe = plane["Pe"].transpose(ydim, xdim).values
@@ -106,9 +114,14 @@ def map_figure(ds: xr.Dataset) -> Figure:
             norm = LogNorm(pos.min(), pos.max()) if pos.size else Normalize()
         mesh = ax.pcolormesh(_edges(x), _edges(y), v, norm=norm, cmap=cmap, shading="flat")
         fig.colorbar(mesh, ax=ax, label=name)
-        _pe_contours(ax, x, y, pe)
+        if not (xticks or yticks):  # no contours across a set of choices
+            _pe_contours(ax, x, y, pe)
         ax.set_xlabel(_label(ds, xdim))
         ax.set_title(title, fontsize="medium")
+        if xticks:
+            ax.set_xticks(x, xticks)
+        if yticks:
+            ax.set_yticks(y, yticks)
     axes[0].set_ylabel(_label(ds, ydim))
     fixed = _fixed_note(ds)
     suptitle = "Steady state (semi-analytic); white lines: Pe"
