@@ -358,8 +358,10 @@ def friction(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     ----------
     Barker & Gray (2017), J. Fluid Mech. 828, 5, their eq. (6.3).
     """
-    return np.asarray(_ufunc("friction")(np.asarray(inertial, dtype=np.float64),
-                                           *friction_constants(rheology)))
+    x = np.asarray(inertial, dtype=np.float64)
+    if x.ndim == 0:  # the compiled scalar law: building the ufunc costs ~0.1 s at start-up
+        return np.asarray(friction_scalar(float(x), *friction_constants(rheology)))
+    return np.asarray(_ufunc("friction")(x, *friction_constants(rheology)))
 
 
 def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
@@ -369,8 +371,10 @@ def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     :func:`friction_high_derivative`. At ``I = I1`` the low-branch (left) slope is
     returned, consistent with the branch that contains I1.
     """
-    return np.asarray(_ufunc("derivative")(np.asarray(inertial, dtype=np.float64),
-                                             *friction_constants(rheology)))
+    x = np.asarray(inertial, dtype=np.float64)
+    if x.ndim == 0:  # as in friction
+        return np.asarray(friction_derivative_scalar(float(x), *friction_constants(rheology)))
+    return np.asarray(_ufunc("derivative")(x, *friction_constants(rheology)))
 
 
 def inverse_friction(mu: ArrayLike, rheology: Rheology) -> FloatArray:
