@@ -29,7 +29,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from .budgets import SHEAR_CELL_BUDGETS
-from .model import ShearCell, _face_kernel, as_kernel_inputs
+from .model import ShearCell, _stress_flux_kernel, as_kernel_inputs
 from .numbers import froude, stress_number
 
 __all__ = [
@@ -153,14 +153,14 @@ def budget_terms(model: ShearCell, y: FloatArray) -> BudgetTerms:
 
 @njit(cache=True)
 def _rate_kernel(y, k_in, Fr2, Pi, p0):
-    """The terms of :func:`rate_vector` from the model's own face kernel.
+    """The terms of :func:`rate_vector` from the model's own face stresses and fluxes.
 
     The fluxes ``J`` are positive upward (:class:`segen.model.FaceQuantities`).
     """
     k_in = as_kernel_inputs(k_in)
-    faces = _face_kernel(y, k_in, False)[0]
-    tau, du = faces.stress, faces.velocity_jump
-    seg, dif = faces.segregation_flux, faces.diffusive_flux
+    M = y.size // 2 + 1
+    tau, du, seg, dif = np.empty(M), np.empty(M), np.empty(M), np.empty(M)
+    _stress_flux_kernel(y, k_in, tau, du, seg, dif)
     u0 = k_in.u0
     N = y.size // 2
     uh_top = y[2 * N - 2]
