@@ -1,0 +1,78 @@
+"""The ``segen dem`` command: parse, call :func:`segen.dem.run.run_dem`, report.
+
+Kept apart from :mod:`segen.cli` so that the main command-line module holds only the
+registration and dispatch lines; nothing heavy is imported until the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "main"]
+
+
+def register(sub: Any) -> None:
+    """Add the ``dem`` subcommand to the subparsers ``sub`` of ``segen``."""
+    p = sub.add_parser("dem", help="run the shear cell as a discrete-element simulation "
+                       "in LAMMPS (pip install 'segen[dem]')",
+                       description="Write the LAMMPS input of a DEM shear cell from a "
+                       "TOML configuration ([grains], [cell], [contact], [run], [si]), "
+                       "run it, and write DIR/run.json, DIR/plate.txt, "
+                       "DIR/dumps/particles.dump and DIR/DONE.")
+    p.add_argument("config", type=Path, help="DEM configuration (TOML)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="output folder")
+    p.add_argument("--dry-run", action="store_true", help="write DIR/in.cell and "
+                   "DIR/config.toml and print the derived numbers, without running LAMMPS")
+    p.add_argument("--force", action="store_true", help="run again even if DIR/DONE exists")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``segen dem``; bad input raises :class:`segen.errors.InputError` (exit 2)."""
+    from .config import cell_numbers, load_config
+
+    cfg = load_config(args.config)
+    numbers = cell_numbers(cfg)
+    out: Path = args.output
+    if out.exists() and not out.is_dir():
+        from ..errors import InputError
+
+        raise InputError(f"output {str(out)!r} exists and is not a folder")
+    if args.dry_run:
+        from .. import __version__
+        from .lammps_input import lammps_input
+        from .run import config_toml
+
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "in.cell").write_text(lammps_input(cfg, version_note=f"segen {__version__}"))
+        (out / "config.toml").write_text(config_toml(cfg))
+        print(json.dumps(numbers.to_dict(), indent=2))
+        print(f"written: {out / 'in.cell'} (not run)")
+        return 0
+    if (out / "DONE").exists() and not args.force:
+        print(f"{out}: already finished (DONE exists); use --force to run again")
+        return 0
+    from .run import DemError, run_dem
+
+    if not args.quiet:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("segen dem: %(message)s"))
+        logger = logging.getLogger("segen.dem")
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    try:
+        res = run_dem(cfg, out)
+    except DemError as e:
+        print(f"segen: DEM run failed: {e}", file=sys.stderr)
+        return 1
+    rel = (res.plate_pressure_mean - res.pressure) / res.pressure
+    print(f"{out}: {numbers.n_small} small + {numbers.n_large} large grains, "
+          f"{cfg.strain:g} strain units in {res.wall_time_s:.1f} s; plate pressure "
+          f"{res.plate_pressure_mean:.4g} (P0 {res.pressure:.4g}, {rel:+.2%}), "
+          f"gap {res.gap_mean:.3f} d_l")
+    return 0

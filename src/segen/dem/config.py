@@ -1,0 +1,384 @@
+"""The configuration of a discrete-element (DEM) shear cell, and the numbers derived from it.
+
+A :class:`DemConfig` is a frozen, keyword-only dataclass: every field carries its unit,
+its range and the TOML table it is read from (``[grains]``, ``[cell]``, ``[contact]``,
+``[run]``, ``[si]``).  :func:`cell_numbers` derives what LAMMPS needs (grain counts, the
+plate pressure, the plate velocity, the contact constants, the time step) in one place,
+so that the generated input, ``run.json`` and the tests use the same numbers.
+
+Units are LAMMPS ``units lj`` with the large diameter ``d_l = 1``, the grain density
+``rho = 1`` and gravity ``g = 1``: lengths in ``d_l``, times in ``sqrt(d_l/g)``, pressures
+in ``rho g d_l``, velocities in ``sqrt(g d_l)``.  The ``[si]`` table gives the SI values of
+these three scales (143 um glass by default, the paper's grains) for converting results.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError
+
+__all__ = ["DemConfig", "CellNumbers", "cell_numbers", "load_config", "config_from_dict",
+           "TABLES"]
+
+#: The TOML tables of a DEM configuration, in the order they are documented.
+TABLES = ("grains", "cell", "contact", "run", "si")
+
+
+def _f(default: Any, table: str, unit: str, doc: str, lo: float | None = None,
+       hi: float | None = None, lo_open: bool = False, kind: type = float) -> Any:
+    """A dataclass field with its TOML table, unit, range and description."""
+    return field(default=default, metadata={"table": table, "unit": unit, "doc": doc,
+                                            "lo": lo, "hi": hi, "lo_open": lo_open,
+                                            "kind": kind})
+
+
+@dataclass(frozen=True, kw_only=True)
+class DemConfig:
+    """A bidisperse layer between a rough bottom wall and a rough plate, sheared in LAMMPS.
+
+    The cell is periodic in x and y.  The bottom wall and the top plate are square
+    monolayers of large grains; the wall is fixed, the plate moves at ``u0`` in x and is
+    free in z under the constant total force ``P0 Lx Ly``.  Gravity acts on the flowing
+    grains.  The start is normally graded: the large grains settle first, the small ones
+    settle on top of them, the plate compacts the layer, then the shear starts.
+
+    Lengths are in large diameters ``d_l``, pressures in ``rho g d_l``, velocities in
+    ``sqrt(g d_l)`` and times in ``sqrt(d_l / g)`` (LAMMPS ``units lj``).
+    """
+
+    # [grains]
+    size_ratio: float = _f(2.0, "grains", "1", "size ratio R = d_l / d_s", 1.0, 4.0,
+                           lo_open=True)
+    small_volume_fraction: float = _f(0.5, "grains", "1", "volume of small grains over the "
+                                      "volume of all flowing grains (phibar)", 0.0, 1.0,
+                                      lo_open=True)
+    # [cell]
+    gap: float = _f(6.5, "cell", "d_l", "target thickness of the flowing layer: distance "
+                    "between the wall's and the plate's centre planes minus one d_l", 2.0, 40.0)
+    lateral_x: float = _f(6.0, "cell", "d_l", "periodic length Lx (rounded so that the wall "
+                          "lattice fits)", 3.0, 100.0)
+    lateral_y: float = _f(6.0, "cell", "d_l", "periodic length Ly (rounded so that the wall "
+                          "lattice fits)", 3.0, 100.0)
+    bed_solids_fraction: float = _f(0.6, "cell", "1", "solids volume fraction Phi expected "
+                                    "of the sheared bed; sets the number of grains", 0.3, 0.74)
+    pressure_over_weight: float | None = _f(4.5, "cell", "1", "plate pressure over the "
+                                            "layer's weight per unit area, P0/W (leave out "
+                                            "if pressure is given)", 0.0, 1000.0, lo_open=True)
+    pressure: float | None = _f(None, "cell", "rho g d_l", "plate pressure P0 (instead of "
+                                "pressure_over_weight)", 0.0, 1e6, lo_open=True)
+    inertial_number: float | None = _f(0.1, "cell", "1", "target inertial number at the "
+                                       "plate, I = (u0/gap) dbar / sqrt(P0/rho); sets u0 "
+                                       "(leave out if plate_velocity is given)", 0.0, 1.0,
+                                       lo_open=True)
+    plate_velocity: float | None = _f(None, "cell", "sqrt(g d_l)", "plate velocity u0 "
+                                      "(instead of inertial_number)", 0.0, 1e3, lo_open=True)
+    wall_spacing: float = _f(0.85, "cell", "d_l", "largest spacing of the square monolayers "
+                             "of the wall and the plate (1.0 lets small grains through)",
+                             0.5, 1.0)
+    # [contact]
+    modulus_over_pressure: float = _f(2000.0, "contact", "1", "Young's modulus of the "
+                                      "grains over P0 (sets the overlaps, about "
+                                      "(P0/E)^(2/3) d)", 100.0, 1e7)
+    poisson_ratio: float = _f(0.3, "contact", "1", "Poisson's ratio of the grains", 0.0, 0.5)
+    restitution: float = _f(0.5, "contact", "1", "normal coefficient of restitution "
+                            "(Tsuji damping)", 0.05, 1.0)
+    friction: float = _f(0.5, "contact", "1", "sliding friction coefficient (Mindlin "
+                         "tangential spring, Coulomb limit)", 0.0, 2.0)
+    steps_per_contact: float = _f(25.0, "contact", "1", "time steps per Hertz contact "
+                                  "time of two small grains at the force P0 d_s^2", 10.0, 1000.0)
+    # [run]
+    strain: float = _f(100.0, "run", "1", "duration of the shear stage in plate strain "
+                       "u0 t / gap", 0.0, 1e5, lo_open=True)
+    dump_every_strain: float = _f(0.5, "run", "1", "interval of the particle dumps in "
+                                  "plate strain", 0.0, 1e4, lo_open=True)
+    plate_every: int = _f(100, "run", "steps", "interval of the rows of plate.txt (the "
+                          "forces are averaged over it)", 1, 1e7, kind=int)
+    settle_time: float = _f(15.0, "run", "sqrt(d_l/g)", "duration of each settling stage "
+                            "(large grains, then small grains)", 0.0, 1e4, lo_open=True)
+    compact_time: float = _f(10.0, "run", "sqrt(d_l/g)", "duration of the compaction under "
+                             "the plate before the shear", 0.0, 1e4, lo_open=True)
+    plate_damping_time: float = _f(0.5, "run", "sqrt(d_l/g)", "relaxation time of the "
+                                   "viscous damping of the plate's z motion", 0.0, 1e4,
+                                   lo_open=True)
+    seed: int = _f(20260101, "run", "1", "seed of the random placement of the grains",
+                   1, 2**31 - 1, kind=int)
+    # [si]
+    si_length_m: float = _f(143e-6, "si", "m", "d_l in metres (for converting results)",
+                            0.0, 1.0, lo_open=True)
+    si_density_kg_m3: float = _f(2500.0, "si", "kg m-3", "grain density in SI", 0.0, 1e5,
+                                 lo_open=True)
+    si_gravity_m_s2: float = _f(9.81, "si", "m s-2", "gravity in SI", 0.0, 1e3, lo_open=True)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            m = f.metadata
+            if value is None:
+                if f.name in ("pressure", "pressure_over_weight", "inertial_number",
+                              "plate_velocity"):
+                    continue
+                raise InputError(f"[{m['table']}] {f.name} must be given")
+            if m["kind"] is int:
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise InputError(f"[{m['table']}] {f.name} = {value!r} is not an integer")
+            elif isinstance(value, bool) or not isinstance(value, int | float):
+                raise InputError(f"[{m['table']}] {f.name} = {value!r} is not a number")
+            v = float(value)
+            if not math.isfinite(v):
+                raise InputError(f"[{m['table']}] {f.name} = {value!r} is not finite")
+            lo, hi = m["lo"], m["hi"]
+            if lo is not None and (v < lo or (m["lo_open"] and v == lo)):
+                op = ">" if m["lo_open"] else ">="
+                raise InputError(f"[{m['table']}] {f.name} = {value!r} must be {op} {lo} "
+                                 f"[{m['unit']}]")
+            if hi is not None and v > hi:
+                raise InputError(f"[{m['table']}] {f.name} = {value!r} must be <= {hi} "
+                                 f"[{m['unit']}]")
+        if (self.pressure is None) == (self.pressure_over_weight is None):
+            raise InputError("[cell] give exactly one of pressure and pressure_over_weight")
+        if (self.plate_velocity is None) == (self.inertial_number is None):
+            raise InputError("[cell] give exactly one of plate_velocity and inertial_number")
+
+    def to_dict(self) -> dict[str, Any]:
+        """All fields as a flat mapping (the ``config`` entry of ``run.json``)."""
+        return asdict(self)
+
+    def to_tables(self) -> dict[str, dict[str, Any]]:
+        """The fields grouped by TOML table (``None`` values left out)."""
+        out: dict[str, dict[str, Any]] = {t: {} for t in TABLES}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                out[f.metadata["table"]][f.name] = v
+        return out
+
+
+def describe_fields() -> list[tuple[str, str, str, Any, str]]:
+    """``(table, name, unit, default, description)`` of every configuration field."""
+    rows = []
+    for f in fields(DemConfig):
+        default = None if f.default is MISSING else f.default
+        rows.append((f.metadata["table"], f.name, f.metadata["unit"], default,
+                     f.metadata["doc"]))
+    return rows
+
+
+def config_from_dict(tables: dict[str, Any]) -> DemConfig:
+    """A :class:`DemConfig` from a mapping of TOML tables; unknown keys are an error.
+
+    Giving ``pressure`` removes the default ``pressure_over_weight``, and giving
+    ``plate_velocity`` removes the default ``inertial_number``, so that each pair needs
+    only the one the user means.
+    """
+    if not isinstance(tables, dict):
+        raise InputError("a DEM configuration must be a mapping of tables")
+    unknown = set(tables) - set(TABLES)
+    if unknown:
+        raise InputError(f"unknown DEM config table(s): {', '.join(sorted(unknown))} "
+                         f"(known: {', '.join(TABLES)})")
+    by_name = {f.name: f for f in fields(DemConfig)}
+    kwargs: dict[str, Any] = {}
+    for table, values in tables.items():
+        if not isinstance(values, dict):
+            raise InputError(f"DEM config: [{table}] must be a table")
+        for key, value in values.items():
+            f = by_name.get(key)
+            if f is None or f.metadata["table"] != table:
+                known = ", ".join(n for n, g in by_name.items() if g.metadata["table"] == table)
+                raise InputError(f"unknown key {key!r} in [{table}] (known: {known})")
+            kwargs[key] = value
+    if "pressure" in kwargs and "pressure_over_weight" not in kwargs:
+        kwargs["pressure_over_weight"] = None
+    if "plate_velocity" in kwargs and "inertial_number" not in kwargs:
+        kwargs["inertial_number"] = None
+    return DemConfig(**kwargs)
+
+
+def load_config(path: str | Path) -> DemConfig:
+    """Read a DEM configuration from a TOML file (tables :data:`TABLES`)."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise InputError(f"DEM config file {str(p)!r} not found") from None
+    except IsADirectoryError:
+        raise InputError(f"DEM config {str(p)!r} is a directory, not a TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"DEM config file {str(p)!r} is not valid TOML: {e}") from None
+    return config_from_dict(data)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CellNumbers:
+    """Every number of the LAMMPS run derived from a :class:`DemConfig` (``units lj``).
+
+    Lengths [d_l], masses [rho d_l^3], times [sqrt(d_l/g)], pressures [rho g d_l],
+    forces [rho g d_l^3], velocities [sqrt(g d_l)], moduli [rho g d_l].
+    """
+
+    d_large: float
+    d_small: float
+    grain_density: float
+    gravity: float
+    mass_large: float
+    mass_small: float
+    n_wall_x: int
+    n_wall_y: int
+    wall_spacing_x: float
+    wall_spacing_y: float
+    Lx: float
+    Ly: float
+    n_large: int
+    n_small: int
+    n_wall: int
+    n_plate: int
+    volume_grains: float
+    weight_per_area: float
+    pressure: float
+    pressure_over_weight: float
+    plate_force_total: float
+    plate_force_per_grain: float
+    mean_diameter: float
+    shear_rate_nominal: float
+    plate_velocity: float
+    inertial_number: float
+    youngs_modulus: float
+    effective_modulus_small: float
+    contact_force_small: float
+    overlap_small: float
+    contact_time: float
+    timestep: float
+    steps_per_strain: float
+    shear_steps: int
+    settle_steps: int
+    compact_steps: int
+    dump_every: int
+    plate_every: int
+    plate_damping: float
+    z_wall: float
+    box_zlo: float
+    box_zhi: float
+    large_region: tuple[float, float]
+    small_region: tuple[float, float]
+    z_plate_start: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """All numbers as a JSON-ready mapping."""
+        d = asdict(self)
+        for k in ("large_region", "small_region"):
+            d[k] = list(d[k])
+        return d
+
+
+# Volume fraction of the random loose placement before settling: random sequential
+# insertion jams near 0.38; 0.25 leaves room for create_atoms to find places quickly.
+_LOOSE_FRACTION = 0.25
+
+
+def cell_numbers(cfg: DemConfig) -> CellNumbers:
+    """Derive grain counts, pressure, plate velocity, contact constants and time step.
+
+    Parameters
+    ----------
+    cfg : DemConfig
+        The configuration.
+
+    Returns
+    -------
+    CellNumbers
+        The numbers of the run in ``units lj`` (``d_l = rho = g = 1``).
+
+    Notes
+    -----
+    * Grains: ``V = Phi Lx Ly gap`` of flowing grains, a fraction ``phibar`` of it small;
+      ``N_s = round(phibar V / (pi d_s^3/6))``, ``N_l = round((1-phibar) V / (pi/6))``.
+    * Weight per area ``W = rho g V_grains / (Lx Ly)`` (the grains actually created), and
+      ``P0 = (P0/W) W``.
+    * Plate velocity from the inertial number at the plate (GDR MiDi 2004):
+      ``u0 = I gap sqrt(P0/rho) / dbar``, ``dbar = phibar d_s + (1 - phibar) d_l``.
+    * Contact time: Hertz's law in LAMMPS ``hertz/material`` is
+      ``F = (4/3) E* sqrt(R*) delta^(3/2)`` with ``E* = E / (2 (1 - nu^2))`` for equal
+      materials.  At the force ``F = P0 d_s^2`` carried by a small grain under the
+      pressure P0, the linearised stiffness ``k = dF/ddelta = 2 E* sqrt(R* delta)`` and
+      the effective mass ``m_s/2`` give the contact time ``t_c = pi sqrt(m*/k)``; the time
+      step is ``t_c / steps_per_contact`` (the issue's 25 gives about 2800 steps per unit
+      strain at I = 0.1).
+    """
+    d_l = 1.0
+    d_s = d_l / cfg.size_ratio
+    rho = 1.0
+    g = 1.0
+    m_l = rho * math.pi / 6 * d_l**3
+    m_s = rho * math.pi / 6 * d_s**3
+    # The wall and plate lattices must tile the periodic box: n sites at spacing <= s_max.
+    nx = math.ceil(cfg.lateral_x / cfg.wall_spacing - 1e-9)
+    ny = math.ceil(cfg.lateral_y / cfg.wall_spacing - 1e-9)
+    Lx, Ly = cfg.lateral_x, cfg.lateral_y
+    sx, sy = Lx / nx, Ly / ny
+    v_target = cfg.bed_solids_fraction * Lx * Ly * cfg.gap
+    phib = cfg.small_volume_fraction
+    n_s = round(phib * v_target / (math.pi / 6 * d_s**3))
+    n_l = round((1 - phib) * v_target / (math.pi / 6 * d_l**3))
+    if n_s < 1 or n_l < 1:
+        raise InputError(f"the cell holds {n_s} small and {n_l} large grains: make "
+                         "small_volume_fraction less extreme or the cell larger")
+    volume = n_s * math.pi / 6 * d_s**3 + n_l * math.pi / 6 * d_l**3
+    weight = rho * g * volume / (Lx * Ly)
+    if cfg.pressure is not None:
+        p0 = float(cfg.pressure)
+    else:
+        assert cfg.pressure_over_weight is not None
+        p0 = cfg.pressure_over_weight * weight
+    dbar = phib * d_s + (1 - phib) * d_l
+    if cfg.plate_velocity is not None:
+        u0 = float(cfg.plate_velocity)
+    else:
+        assert cfg.inertial_number is not None
+        u0 = cfg.inertial_number * cfg.gap * math.sqrt(p0 / rho) / dbar
+    gdot = u0 / cfg.gap
+    inertial = gdot * dbar / math.sqrt(p0 / rho)
+    E = cfg.modulus_over_pressure * p0
+    e_star = E / (2 * (1 - cfg.poisson_ratio**2))
+    r_star = d_s / 4  # two small grains: R* = (d_s/2)(d_s/2)/(d_s/2 + d_s/2)
+    force = p0 * d_s**2
+    overlap = (force / (4 / 3 * e_star * math.sqrt(r_star))) ** (2 / 3)
+    k_lin = 2 * e_star * math.sqrt(r_star * overlap)
+    t_c = math.pi * math.sqrt((m_s / 2) / k_lin)
+    dt = t_c / cfg.steps_per_contact
+    steps_per_strain = cfg.gap / u0 / dt
+    # Layout of the start: wall centres at z = 0; large grains placed loosely above it,
+    # small grains above those, the plate above everything (then lowered onto the top).
+    area = Lx * Ly
+    h_l = (n_l * m_l / rho) / (_LOOSE_FRACTION * area)
+    h_s = (n_s * m_s / rho) / (_LOOSE_FRACTION * area)
+    large_region = (d_l, d_l + max(h_l, d_l))
+    small_lo = large_region[1] + 0.5 * (d_l + d_s) + 0.05 * d_l
+    small_region = (small_lo, small_lo + max(h_s, d_s))
+    z_plate = small_region[1] + d_l
+    plate_mass = nx * ny * m_l
+    return CellNumbers(
+        d_large=d_l, d_small=d_s, grain_density=rho, gravity=g, mass_large=m_l,
+        mass_small=m_s, n_wall_x=nx, n_wall_y=ny, wall_spacing_x=sx, wall_spacing_y=sy,
+        Lx=Lx, Ly=Ly, n_large=n_l, n_small=n_s, n_wall=nx * ny, n_plate=nx * ny,
+        volume_grains=volume, weight_per_area=weight, pressure=p0,
+        pressure_over_weight=p0 / weight, plate_force_total=p0 * area,
+        plate_force_per_grain=p0 * area / (nx * ny), mean_diameter=dbar,
+        shear_rate_nominal=gdot, plate_velocity=u0, inertial_number=inertial,
+        youngs_modulus=E, effective_modulus_small=e_star, contact_force_small=force,
+        overlap_small=overlap, contact_time=t_c, timestep=dt,
+        steps_per_strain=steps_per_strain,
+        shear_steps=max(1, round(cfg.strain * steps_per_strain)),
+        settle_steps=max(1, round(cfg.settle_time / dt)),
+        compact_steps=max(1, round(cfg.compact_time / dt)),
+        dump_every=max(1, round(cfg.dump_every_strain * steps_per_strain)),
+        plate_every=int(cfg.plate_every),
+        plate_damping=(plate_mass / cfg.plate_damping_time) / (nx * ny),
+        z_wall=0.0, box_zlo=-d_l, box_zhi=z_plate + 2 * d_l,
+        large_region=large_region, small_region=small_region, z_plate_start=z_plate,
+    )
