@@ -29,6 +29,9 @@ def register(sub: Any) -> None:
     p.add_argument("--dry-run", action="store_true", help="write DIR/in.cell and "
                    "DIR/config.toml and print the derived numbers, without running LAMMPS")
     p.add_argument("--force", action="store_true", help="run again even if DIR/DONE exists")
+    p.add_argument("--record", type=Path, metavar="DEST", help="afterwards copy in.cell, "
+                   "config.toml, run.json, plate.txt and a summary of the LAMMPS log to DEST "
+                   "(for version control; the dumps stay in DIR)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
 
 
@@ -54,10 +57,14 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(numbers.to_dict(), indent=2))
         print(f"written: {out / 'in.cell'} (not run)")
         return 0
+    from .run import DemError, record_run, run_dem
+
     if (out / "DONE").exists() and not args.force:
         print(f"{out}: already finished (DONE exists); use --force to run again")
+        if args.record:
+            record_run(out, args.record)
+            print(f"recorded: {args.record}")
         return 0
-    from .run import DemError, run_dem
 
     if not args.quiet:
         handler = logging.StreamHandler(sys.stderr)
@@ -75,4 +82,7 @@ def main(args: argparse.Namespace) -> int:
           f"{cfg.strain:g} strain units in {res.wall_time_s:.1f} s; plate pressure "
           f"{res.plate_pressure_mean:.4g} (P0 {res.pressure:.4g}, {rel:+.2%}), "
           f"gap {res.gap_mean:.3f} d_l")
+    if args.record:
+        record_run(out, args.record)
+        print(f"recorded: {args.record}")
     return 0

@@ -60,10 +60,10 @@ class DemConfig:
     # [cell]
     gap: float = _f(6.5, "cell", "d_l", "target thickness of the flowing layer: distance "
                     "between the wall's and the plate's centre planes minus one d_l", 2.0, 40.0)
-    lateral_x: float = _f(6.0, "cell", "d_l", "periodic length Lx (rounded so that the wall "
-                          "lattice fits)", 3.0, 100.0)
-    lateral_y: float = _f(6.0, "cell", "d_l", "periodic length Ly (rounded so that the wall "
-                          "lattice fits)", 3.0, 100.0)
+    lateral_x: float = _f(6.0, "cell", "d_l", "periodic length Lx (the wall spacing is reduced "
+                          "to tile it)", 3.0, 100.0)
+    lateral_y: float = _f(6.0, "cell", "d_l", "periodic length Ly (the wall spacing is reduced "
+                          "to tile it)", 3.0, 100.0)
     bed_solids_fraction: float = _f(0.6, "cell", "1", "solids volume fraction Phi expected "
                                     "of the sheared bed; sets the number of grains", 0.3, 0.74)
     pressure_over_weight: float | None = _f(4.5, "cell", "1", "plate pressure over the "
@@ -89,8 +89,9 @@ class DemConfig:
                             "(Tsuji damping)", 0.05, 1.0)
     friction: float = _f(0.5, "contact", "1", "sliding friction coefficient (Mindlin "
                          "tangential spring, Coulomb limit)", 0.0, 2.0)
-    steps_per_contact: float = _f(25.0, "contact", "1", "time steps per Hertz contact "
-                                  "time of two small grains at the force P0 d_s^2", 10.0, 1000.0)
+    steps_per_contact: float = _f(25.0, "contact", "1", "time steps per linearised Hertz "
+                                  "contact time of two small grains at the force "
+                                  "P0 d_s^2", 10.0, 1000.0)
     # [run]
     strain: float = _f(100.0, "run", "1", "duration of the shear stage in plate strain "
                        "u0 t / gap", 0.0, 1e5, lo_open=True)
@@ -307,8 +308,10 @@ def cell_numbers(cfg: DemConfig) -> CellNumbers:
       materials.  At the force ``F = P0 d_s^2`` carried by a small grain under the
       pressure P0, the linearised stiffness ``k = dF/ddelta = 2 E* sqrt(R* delta)`` and
       the effective mass ``m_s/2`` give the contact time ``t_c = pi sqrt(m*/k)``; the time
-      step is ``t_c / steps_per_contact`` (the issue's 25 gives about 2800 steps per unit
-      strain at I = 0.1).
+      step is ``t_c / steps_per_contact`` (25 gives about 2600 steps per unit strain at
+      I = 0.1 for R = 2).  A head-on elastic Hertz collision with the same peak force
+      lasts ``t_c / 0.7795`` (Johnson 1985, ``2.943 delta_max / v``), so 25 steps of
+      ``t_c`` are 32 steps of that collision.
     """
     d_l = 1.0
     d_s = d_l / cfg.size_ratio

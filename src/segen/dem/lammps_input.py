@@ -211,9 +211,9 @@ run {n.compact_steps}
 # (4) shear: the plate moves at u0 in x; step 0 is the start of the shear
 reset_timestep 0
 velocity plate set ${{u0}} 0.0 NULL units box   # units box: lattice units otherwise
-# per-atom stress of the flowing grains: the pair (contact) virial only, as stress times
-# volume with LAMMPS's sign (minus the stress); the kinetic part is left to the
-# coarse-graining, which knows the local mean velocity
+# per-atom stress of the flowing grains: the pair (contact) virial only, as minus the
+# pressure tensor times volume (LAMMPS's sign: negative in compression); the kinetic
+# part is left to the coarse-graining, which knows the local mean velocity
 compute stress flow stress/atom NULL pair
 dump particles flow custom {n.dump_every} ${{dir}}/dumps/particles.dump \
 {dump_cols}

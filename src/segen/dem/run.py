@@ -45,7 +45,7 @@ from .lammps_input import (
 )
 
 __all__ = ["DemError", "DemResult", "open_lammps", "lammps_version", "run_dem",
-           "plate_summary", "config_toml"]
+           "plate_summary", "config_toml", "log_summary", "record_run"]
 
 log = logging.getLogger(__name__)
 
@@ -319,9 +319,10 @@ def _run_record(cfg: DemConfig, n: CellNumbers, versions: dict[str, Any], wall: 
                  "group": "flowing grains only (no wall or plate grains)",
                  "first_step": 0, "every": n.dump_every,
                  "stress": "c_stress[1..6] = xx yy zz xy xz yz of compute stress/atom "
-                           "NULL pair: minus the contact stress times volume [rho g "
-                           "d_l^4]; no kinetic part; a contact with a wall or plate grain "
-                           "gives half its virial to the flowing grain"},
+                           "NULL pair: the contact virial, minus the pressure tensor times "
+                           "volume (stress times volume, tension positive, negative in "
+                           "compression) [rho g d_l^4]; no kinetic part; a contact with a "
+                           "wall or plate grain gives half its virial to the flowing grain"},
         "plate": {"path": "plate.txt", "columns": list(PLATE_COLUMNS), "rows": n_rows,
                   "note": "time = step * timestep from the start of the shear; z_plate "
                           "and vx_plate at the step; fx, fz = total contact force of the "
@@ -332,3 +333,54 @@ def _run_record(cfg: DemConfig, n: CellNumbers, versions: dict[str, Any], wall: 
                           "monolayers, minus one large diameter)",
         "summary_second_half": summary,
     }
+
+
+def log_summary(log_text: str) -> str:
+    """A short summary of a LAMMPS log: version, and per ``run`` its thermo header,
+    first and last rows and its timing lines."""
+    lines = log_text.splitlines()
+    out = [ln for ln in lines[:3] if ln.startswith("LAMMPS (")]
+    i = 0
+    while i < len(lines):
+        ln = lines[i]
+        if ln.lstrip().startswith("Step "):
+            j = i + 1
+            while j < len(lines) and not lines[j].startswith("Loop time"):
+                j += 1
+            rows = [r for r in lines[i + 1:j] if r.strip() and r.split()[0].isdigit()]
+            out.append(ln)
+            out.extend(rows[:1] + rows[-1:] if len(rows) > 1 else rows)
+            out.extend(t for t in lines[j:j + 2] if t.startswith(("Loop time", "Performance")))
+            i = j + 1
+            continue
+        if ln.startswith("Total wall time"):
+            out.append(ln)
+        i += 1
+    return "\n".join(r for r in out if r.strip()) + "\n"
+
+
+def record_run(run_dir: str | Path, dest: str | Path) -> list[Path]:
+    """Copy what a finished run should keep under version control into ``dest``.
+
+    That is the exact generated input ``in.cell``, ``config.toml``, ``run.json`` (with
+    the LAMMPS version), ``plate.txt`` and ``log_summary.txt`` (see :func:`log_summary`);
+    not the particle dumps, which are large.
+
+    Raises
+    ------
+    InputError
+        If ``run_dir`` holds no finished run (no ``DONE``).
+    """
+    from ..errors import InputError
+
+    src, dst = Path(run_dir), Path(dest)
+    if not (src / "DONE").exists():
+        raise InputError(f"{str(src)!r} holds no finished DEM run (no DONE file)")
+    dst.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name in ("in.cell", "config.toml", "run.json", "plate.txt"):
+        (dst / name).write_bytes((src / name).read_bytes())
+        written.append(dst / name)
+    (dst / "log_summary.txt").write_text(log_summary((src / "log.lammps").read_text()))
+    written.append(dst / "log_summary.txt")
+    return written
