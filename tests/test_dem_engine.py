@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -177,11 +178,12 @@ variable gap equal x[2]-x[1]
 def test_generated_input_explains_its_numbers():
     text = lammps_input(DemConfig(), version_note="segen test")
     lines = text.splitlines()
-    variables = [ln for ln in lines if ln.startswith("variable ") and " equal " in ln
-                 and not ln.split()[1].startswith(("z", "v", "f", "p", "t", "lower"))]
-    assert len(variables) >= 12
+    # every variable set to a literal number says where the number comes from
+    literal = re.compile(r"^variable \S+ equal -?[0-9][0-9.e+-]*(\s|$)")
+    variables = [ln for ln in lines if literal.match(ln)]
+    assert len(variables) >= 15
     for ln in variables:
-        assert "#" in ln, f"unexplained number: {ln}"
+        assert re.search(r"# .{8,}", ln), f"unexplained number: {ln}"
     assert sum(SHEAR_RUN_MARK in ln for ln in lines) == 1
     assert " ".join(DUMP_COLUMNS) in text
     assert f'title "{" ".join(PLATE_COLUMNS)}"' in text
