@@ -350,7 +350,7 @@ def log_summary(log_text: str) -> str:
             rows = [r for r in lines[i + 1:j] if r.strip() and r.split()[0].isdigit()]
             out.append(ln)
             out.extend(rows[:1] + rows[-1:] if len(rows) > 1 else rows)
-            out.extend(t for t in lines[j:j + 2] if t.startswith(("Loop time", "Performance")))
+            out.extend(t for t in lines[j:j + 4] if t.startswith(("Loop time", "Performance")))
             i = j + 1
             continue
         if ln.startswith("Total wall time"):
