@@ -160,19 +160,45 @@ velocity b set {-v / 2!r} 0 0 units box
 fix 1 all nve/sphere
 timestep {dt!r}
 variable gap equal x[2]-x[1]
+compute stress all stress/atom NULL pair
+fix stress_now all ave/atom 1 1 1 c_stress[1] c_stress[2]
 """)
+
+        def stresses():
+            ids = lmp.numpy.extract_atom("id")[:2]
+            sxx_syy = np.array(lmp.numpy.extract_fix("stress_now", 1, 2))[:2]
+            return sxx_syy[np.argsort(ids)]
+
         steps = 0
         while lmp.extract_variable("gap") >= n.d_small:
             lmp.command("run 1 pre no post no")
             steps += 1
         start = steps
-        while lmp.extract_variable("gap") < n.d_small:
+        peak = None
+        previous = n.d_small
+        stress_before = stresses()
+        while (gap := lmp.extract_variable("gap")) < n.d_small:
+            if peak is None and gap > previous:  # one step past the deepest overlap
+                peak = (previous, stress_before)
+            stress_before = stresses()
+            previous = gap
             lmp.command("run 1 pre no post no")
             steps += 1
         duration = (steps - start) * dt
     finally:
         lmp.close()
     assert duration == pytest.approx(t_hertz, rel=0.03)
+    # at the deepest overlap (relative velocity ~0, so no damping force) each grain's
+    # stress/atom is minus half the pair virial: -(1/2) r F, with F the Hertz force of
+    # hertz/material at E* = E / (2 (1 - nu^2)) (the constant segen's time step assumes)
+    assert peak is not None
+    r_peak, s = peak
+    (sxx1, syy1), (sxx2, _) = s
+    force = 4 / 3 * e_star * math.sqrt(r_star) * (n.d_small - r_peak) ** 1.5
+    assert force == pytest.approx(n.pressure * n.d_small**2, rel=0.02)
+    assert sxx1 == pytest.approx(-0.5 * r_peak * force, rel=2e-3)
+    assert sxx2 == pytest.approx(sxx1, rel=1e-12)
+    assert abs(syy1) < 1e-9 * abs(sxx1)
 
 
 def test_generated_input_explains_its_numbers():
