@@ -222,7 +222,7 @@ def test_wall_lattice_in_lammps():
     cfg = DemConfig(lateral_x=5.0, lateral_y=6.0)
     n = cell_numbers(cfg)
     text = lammps_input(cfg)
-    head = text[:text.index("group plate")]
+    head = text[:text.index("# the plate starts above everything")]
     lmp = open_lammps()
     try:
         lmp.commands_string(head)
@@ -232,7 +232,10 @@ def test_wall_lattice_in_lammps():
         lmp.close()
     wall = x[types == TYPE_WALL]
     assert len(wall) == n.n_wall_x * n.n_wall_y
-    assert np.allclose(wall[:, 2], 0.0)
+    # the roughness: z offsets uniform in [-r, r] (mean 0, standard deviation r/sqrt(3))
+    r = cfg.wall_roughness
+    assert np.all(np.abs(wall[:, 2]) <= r) and np.ptp(wall[:, 2]) > r
+    assert abs(wall[:, 2].mean()) < 4 * r / math.sqrt(3 * len(wall))
     xs, ys = np.unique(wall[:, 0].round(9)), np.unique(wall[:, 1].round(9))
     assert np.allclose(np.diff(xs), n.wall_spacing_x)
     assert np.allclose(np.diff(ys), n.wall_spacing_y)
@@ -303,7 +306,7 @@ def test_smoke_outputs_follow_the_contract(smoke_run):
         assert np.allclose(m, math.pi / 6 * d**3, rtol=1e-8)
         z = data[:, cols.index("z")]
         # every grain between the wall and the plate
-        assert z.min() > 0.5 and z.max() < 1.0 + cfg.gap + 2.0
+        assert z.min() > 0.0 and z.max() < 1.0 + cfg.gap + 2.0
     # compressive contact stress: LAMMPS's sign makes -stress*V positive in compression
     last = frames[-1][3]
     assert np.mean(last[:, DUMP_COLUMNS.index("c_stress[3]")]) < 0

@@ -80,6 +80,10 @@ class DemConfig:
     wall_spacing: float = _f(0.85, "cell", "d_l", "largest spacing of the square monolayers "
                              "of the wall and the plate (1.0 lets small grains through)",
                              0.5, 1.0)
+    wall_roughness: float = _f(0.25, "cell", "d_l", "each wall and plate grain is moved "
+                               "up or down by a random amount, uniform in [-r, r]: "
+                               "disorder that keeps the large grains from sliding over "
+                               "the square lattice and from crystallising on it", 0.0, 0.5)
     # [contact]
     modulus_over_pressure: float = _f(2000.0, "contact", "1", "Young's modulus of the "
                                       "grains over P0 (sets the overlaps, about "

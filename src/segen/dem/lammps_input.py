@@ -86,6 +86,10 @@ def _script(cfg: DemConfig, n: CellNumbers, version_note: str) -> str:
     rho_lattice = 1.0 / (n.wall_spacing_x**2 * n.wall_spacing_y)
     dump_cols = " ".join(DUMP_COLUMNS)
     c = cfg
+    r = cfg.wall_roughness
+    rough = (f"displace_atoms wall random 0 0 {_g(r)} {cfg.seed + 2} units box\n"
+             f"displace_atoms plate random 0 0 {_g(r)} {cfg.seed + 3} units box"
+             if r > 0 else "# (none: wall_roughness = 0)")
     numbers_block = "\n".join(_var(*row) for row in [
         ("d_s", n.d_small, f"small diameter d_l/R, R = {c.size_ratio:g}"),
         ("Lx", n.Lx, "periodic length in x [d_l]"),
@@ -156,6 +160,9 @@ create_atoms {tw} region wall_plane
 create_atoms {tp} region wall_plane
 group wall type {tw}
 group plate type {tp}
+# roughness: every wall and plate grain moved in z by a random amount in [-{_g(cfg.wall_roughness)}, {_g(cfg.wall_roughness)}]
+# (a perfect lattice lets the large grains slide over it and crystallise on it)
+{rough}
 # the plate starts above everything (z = {_g(n.z_plate_start)}) and is lowered in stage 3
 displace_atoms plate move 0 0 {_g(n.z_plate_start)} units box
 set group wall diameter 1.0
@@ -200,7 +207,7 @@ run {n.settle_steps}
 unfix drag
 
 # (3) lower the plate onto the top grains, then let it compact the layer under P0
-variable lower equal v_z_top+0.5*${{d_s}}+0.5+0.02-v_zp
+variable lower equal v_z_top+0.5*${{d_s}}+0.5+0.02-bound(plate,zmin)
 displace_atoms plate move 0 0 v_lower units box
 # The plate's forces, in this order: the average contact force on each plate grain plus
 # the applied -P0 Lx Ly / N (fix aveforce; its vector is the total contact force before
