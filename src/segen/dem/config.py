@@ -83,7 +83,7 @@ class DemConfig:
     wall_roughness: float = _f(0.25, "cell", "d_l", "each wall and plate grain is moved "
                                "up or down by a random amount, uniform in [-r, r]: "
                                "disorder that keeps the large grains from sliding over "
-                               "the square lattice and from crystallising on it", 0.0, 0.5)
+                               "the square lattice", 0.0, 0.5)
     # [contact]
     modulus_over_pressure: float = _f(2000.0, "contact", "1", "Young's modulus of the "
                                       "grains over P0 (sets the overlaps, about "

@@ -160,8 +160,8 @@ create_atoms {tw} region wall_plane
 create_atoms {tp} region wall_plane
 group wall type {tw}
 group plate type {tp}
-# roughness: every wall and plate grain moved in z by a random amount in [-{_g(cfg.wall_roughness)}, {_g(cfg.wall_roughness)}]
-# (a perfect lattice lets the large grains slide over it and crystallise on it)
+# roughness: every wall and plate grain moved in z by a random amount in [-r, r],
+# r = {_g(cfg.wall_roughness)} (the large grains slide over a perfect lattice)
 {rough}
 # the plate starts above everything (z = {_g(n.z_plate_start)}) and is lowered in stage 3
 displace_atoms plate move 0 0 {_g(n.z_plate_start)} units box
