@@ -101,13 +101,22 @@ def test_quadrature_of_terms_equals_energy_change_on_a_run():
 
 def test_phase_time_of_the_reference_run():
     s = summary_of(cached_run(0.8, 2.5))
-    assert s["phase_time"] == pytest.approx(1.466e4, rel=0.02)
+    # independent reference values: 14786 / 14689 / 14638 at 100 / 200 / 400 cells
+    assert s["phase_time"] == pytest.approx(14689.0, abs=1.0)
     ds = cached_run(0.8, 2.5)
     # Psi_gpd is positive before the phase time and negative after it
     t = ds.time.values
     before = (t > 100) & (t < 0.9 * s["phase_time"])
     after = (t > 1.1 * s["phase_time"])
     assert np.all(ds.Psi_gpd.values[before] > 0) and np.all(ds.Psi_gpd.values[after] < 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_cells, reference", [(100, 14786.0), (400, 14638.0)])
+def test_phase_time_at_other_resolutions_matches_the_reference_values(n_cells, reference):
+    # independent reference values at mu0 = 0.8, R = 2.5, given to 5 digits
+    s = summary_of(cached_run(0.8, 2.5, n_cells))
+    assert s["phase_time"] == pytest.approx(reference, abs=1.0)
 
 
 def test_kinetic_energy_equilibrates_long_before_the_potential_energy():
@@ -136,3 +145,23 @@ def test_rate_vector_matches_rates():
 def test_short_run_identity_through_time():
     ds = simulate(paper_parameters(0.8, 2.5), n_cells=30, t_max=5.0, rtol=1e-9)
     assert np.abs(ds.budget_residual_k.values).max() < 1e-6
+
+
+def test_budget_table_names_every_computed_term_once():
+    from segen.budgets import SHEAR_CELL_BUDGETS
+    from segen.energetics import RATES
+
+    names = [t.name for b in SHEAR_CELL_BUDGETS.values() for t in b.terms]
+    assert sorted(names) == sorted(RATES)  # each term computed, each in one budget
+    ds = cached_run(0.8, 2.5, 50, rtol=1e-5)
+    # the rates against the paper's expressions, written out here by hand
+    v = {k: ds[k].values for k in ds.data_vars}
+    np.testing.assert_array_equal(v["dE_gp_dt"], v["Psi_gps"] - v["Psi_gpd"])
+    np.testing.assert_array_equal(v["dE_k_dt"], v["Sigma_k"] - v["Psi_mu"])
+    np.testing.assert_allclose(v["dE_ks_dt"],
+                               v["Sigma_ks"] + v["Psi_ks"] - v["Psi_kd"] - v["Psi_mus"],
+                               rtol=0, atol=1e-15 * np.abs(v["Sigma_ks"]).max())
+    s = summary_of(ds)
+    for b in SHEAR_CELL_BUDGETS.values():
+        assert b.residual in s and b.residual in ds and f"{b.rate}_dim" in ds
+        assert s[b.residual] == float(ds[b.residual].values[-1])
