@@ -4,9 +4,10 @@ Usage: python validation/dem/run_numbers.py dem-runs/r2_pw4.5 [more run folders]
 
 For each folder (made by ``segen dem``): the wall-clock time, the separation of the
 species' mean heights ``z_s - z_l`` [d_l] at the start, at quarters of the shear and over
-the last ten dumps, and over the last quarter of the dumps the mean streamwise velocity
-over u0 and the small grains' volume fraction in four height bands; then the plate's
-means over the second half of the shear from ``run.json``.  It reads the dumps with a
+the last ten dumps; over the last quarter of the dumps the mean streamwise velocity over
+u0 and the small grains' volume fraction in four height bands; the slip at the plate
+(last quarter) and at the wall (first eighth); then the plate's means over the second
+half of the shear from ``run.json``.  It reads the dumps with a
 plain parser (the columns are those of ``segen.dem.lammps_input.DUMP_COLUMNS``).
 """
 
@@ -47,6 +48,15 @@ def main(folder):
         phi = (vol[m] * small_grain[m]).sum() / vol[m].sum()
         print(f"  last quarter, z in [{lo}, {hi}): vx/u0 = {vx[m].mean():.3f}, "
               f"small volume fraction {phi:.2f}")
+    # slip: grains within 1 d_l of the plate's centre plane over the last quarter, and
+    # within 1 d_l of the wall's over the first eighth of the shear
+    plate = np.loadtxt(f"{folder}/plate.txt", skiprows=1, ndmin=2)
+    n = len(data)
+    top = [a[a[:, 6] > np.interp(st, plate[:, 0], plate[:, 2]) - 1.0, 7].mean()
+           for st, a in zip(steps[-n // 4:], data[-n // 4:], strict=True)]
+    bottom = [a[a[:, 6] < 1.0, 7].mean() for a in data[:n // 8]]
+    print(f"  vx/u0 within 1 d_l of the plate, last quarter: {np.mean(top) / r['u0']:.3f}; "
+          f"within 1 d_l of the wall, first eighth: {np.mean(bottom) / r['u0']:.3f}")
     s = r["summary_second_half"]
     print(f"  plate, second half: pressure {s['plate_pressure_mean']:.4f} +- "
           f"{s['plate_pressure_stderr']:.4f} (P0 {r['P0']:.4f}), friction "
