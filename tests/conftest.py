@@ -28,4 +28,3 @@ def cached_run(mu0: float, size_ratio: float, n_cells: int = 200, **options) -> 
     changes = tuple(sorted(options.pop("changes", {}).items()))
     frozen = tuple(sorted(options.items())) + (("changes", changes),)
     return _run(mu0, size_ratio, n_cells, frozen)
-
