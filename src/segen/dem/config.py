@@ -164,7 +164,14 @@ class DemConfig:
 
 
 def describe_fields() -> list[tuple[str, str, str, Any, str]]:
-    """``(table, name, unit, default, description)`` of every configuration field."""
+    """Every configuration field, for documentation and help texts.
+
+    Returns
+    -------
+    list of tuple
+        ``(table, name, unit, default, description)`` in declaration order; the unit is
+        a string such as ``"d_l"`` or ``"rho g d_l"`` (``units lj``, see the module).
+    """
     rows = []
     for f in fields(DemConfig):
         default = None if f.default is MISSING else f.default
@@ -176,6 +183,25 @@ def describe_fields() -> list[tuple[str, str, str, Any, str]]:
 def config_from_dict(tables: dict[str, Any]) -> DemConfig:
     """A :class:`DemConfig` from a mapping of TOML tables; unknown keys are an error.
 
+    Parameters
+    ----------
+    tables : dict
+        ``{table: {key: value}}`` with the tables of :data:`TABLES`; values in the units
+        of the fields (``units lj``: d_l, rho g d_l, sqrt(g d_l), sqrt(d_l/g)).
+
+    Returns
+    -------
+    DemConfig
+        The validated configuration.
+
+    Raises
+    ------
+    InputError
+        On an unknown table or key, a key in the wrong table, a wrong type or a value
+        out of range (the message names the table and key).
+
+    Notes
+    -----
     Giving ``pressure`` removes the default ``pressure_over_weight``, and giving
     ``plate_velocity`` removes the default ``inertial_number``, so that each pair needs
     only the one the user means.
@@ -205,7 +231,23 @@ def config_from_dict(tables: dict[str, Any]) -> DemConfig:
 
 
 def load_config(path: str | Path) -> DemConfig:
-    """Read a DEM configuration from a TOML file (tables :data:`TABLES`)."""
+    """Read a DEM configuration from a TOML file (tables :data:`TABLES`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file.
+
+    Returns
+    -------
+    DemConfig
+        The validated configuration (see :func:`config_from_dict`).
+
+    Raises
+    ------
+    InputError
+        If the file is missing, is not valid TOML, or holds a bad value.
+    """
     p = Path(path)
     try:
         with open(p, "rb") as fh:

@@ -105,7 +105,18 @@ def open_lammps(cmdargs: list[str] | None = None) -> Any:
 
 
 def lammps_version() -> dict[str, Any]:
-    """The LAMMPS library's version (``YYYYMMDD``) and the Python module's version."""
+    """The LAMMPS library's version and the Python module's version.
+
+    Returns
+    -------
+    dict
+        ``lammps_version`` (int, ``YYYYMMDD``) and ``lammps_python_module`` (str).
+
+    Raises
+    ------
+    DemError
+        If LAMMPS is not available.
+    """
     lmp = open_lammps()
     try:
         import lammps
@@ -117,7 +128,19 @@ def lammps_version() -> dict[str, Any]:
 
 
 def config_toml(cfg: DemConfig) -> str:
-    """The configuration as TOML text, every table and value explicit."""
+    """The configuration as TOML text, every table and value explicit.
+
+    Parameters
+    ----------
+    cfg : DemConfig
+        The configuration.
+
+    Returns
+    -------
+    str
+        TOML that :func:`~segen.dem.config.load_config` reads back to ``cfg``
+        (``None`` values, the unused one of each alternative pair, are left out).
+    """
     lines = []
     for table, values in cfg.to_tables().items():
         lines.append(f"[{table}]")
@@ -336,8 +359,19 @@ def _run_record(cfg: DemConfig, n: CellNumbers, versions: dict[str, Any], wall: 
 
 
 def log_summary(log_text: str) -> str:
-    """A short summary of a LAMMPS log: version, and per ``run`` its thermo header,
-    first and last rows and its timing lines."""
+    """A short summary of a LAMMPS log, for version control.
+
+    Parameters
+    ----------
+    log_text : str
+        The text of ``log.lammps``.
+
+    Returns
+    -------
+    str
+        The version line, and for each ``run`` its thermo header, its first and last
+        rows and its ``Loop time``/``Performance`` lines, then the total wall time.
+    """
     lines = log_text.splitlines()
     out = [ln for ln in lines[:3] if ln.startswith("LAMMPS (")]
     i = 0
