@@ -39,7 +39,7 @@ from segen.errors import InputError
 
 # A few hundred grains (5 x 5 d_l, gap 4 d_l, R = 1.5) for a few thousand steps.
 SMOKE = {"grains": {"size_ratio": 1.5},
-         "cell": {"gap": 4.0, "lateral_x": 5.0, "lateral_y": 5.0},
+         "cell": {"gap": 4.0, "lateral_x": 5.0, "lateral_y": 5.0, "inertial_number": 0.1},
          "run": {"strain": 1.5, "settle_time": 5.0, "compact_time": 5.0, "plate_every": 50,
                  "dump_every_strain": 0.25}}
 
@@ -98,7 +98,7 @@ def test_cell_numbers_identities(R, phib, L):
     assert n.pressure == pytest.approx(4.5 * n.volume_grains / (n.Lx * n.Ly), rel=1e-14)
     dbar = phib / R + (1 - phib)
     assert (n.plate_velocity / cfg.gap) * dbar / math.sqrt(n.pressure) == \
-        pytest.approx(0.1, rel=1e-14)
+        pytest.approx(cfg.inertial_number, rel=1e-14)
     # the wall lattice tiles the periodic box at no more than the allowed spacing
     assert n.n_wall_x * n.wall_spacing_x == pytest.approx(n.Lx, rel=1e-14)
     assert n.n_wall_y * n.wall_spacing_y == pytest.approx(n.Ly, rel=1e-14)

@@ -71,7 +71,7 @@ class DemConfig:
                                             "if pressure is given)", 0.0, 1000.0, lo_open=True)
     pressure: float | None = _f(None, "cell", "rho g d_l", "plate pressure P0 (instead of "
                                 "pressure_over_weight)", 0.0, 1e6, lo_open=True)
-    inertial_number: float | None = _f(0.1, "cell", "1", "target inertial number at the "
+    inertial_number: float | None = _f(0.3, "cell", "1", "target inertial number at the "
                                        "plate, I = (u0/gap) dbar / sqrt(P0/rho); sets u0 "
                                        "(leave out if plate_velocity is given)", 0.0, 1.0,
                                        lo_open=True)
@@ -97,9 +97,9 @@ class DemConfig:
                                   "contact time of two small grains at the force "
                                   "P0 d_s^2", 10.0, 1000.0)
     # [run]
-    strain: float = _f(100.0, "run", "1", "duration of the shear stage in plate strain "
+    strain: float = _f(600.0, "run", "1", "duration of the shear stage in plate strain "
                        "u0 t / gap", 0.0, 1e5, lo_open=True)
-    dump_every_strain: float = _f(0.5, "run", "1", "interval of the particle dumps in "
+    dump_every_strain: float = _f(1.5, "run", "1", "interval of the particle dumps in "
                                   "plate strain", 0.0, 1e4, lo_open=True)
     plate_every: int = _f(100, "run", "steps", "interval of the rows of plate.txt (the "
                           "forces are averaged over it)", 1, 1e7, kind=int)
