@@ -51,7 +51,8 @@ from .numbers import (
 )
 from .options import INITIAL_STATES, RunOptions, RunSummary
 from .parameters import Parameters
-from .solver import Integration, SignChange, integrate
+from .solver import Integration, SignChange, SteadyCriterion, integrate
+from .stepper import run_shear_cell
 
 __all__ = [
     "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS",
@@ -167,25 +168,8 @@ def simulate(
     t_min = 10.0 * T_u
     steady_tol, t_max = opts.steady_tol, opts.t_max
 
-    checkpoints: list[tuple[float, float]] = []  # (th, max |dphi/dth|) as th doubles
-
-    def steady(t: float, y: np.ndarray, dy: np.ndarray) -> bool:
-        if t < t_min:
-            return False
-        du, dphi = np.abs(dy[0::2]).max(), np.abs(dy[1::2]).max()
-        if not checkpoints or t >= 2.0 * checkpoints[-1][0]:
-            checkpoints.append((t, dphi))
-        # The decay time measured since the last checkpoint at or before t/2, when the
-        # rate decays more slowly than T_phi says (capped at 100 T_phi).
-        T = T_phi
-        past = [c for c in checkpoints if c[0] <= 0.5 * t]
-        if past:
-            t_c, r_c = past[-1]
-            T_meas = (t - t_c) / math.log(r_c / dphi) if 0 < dphi < r_c else math.inf
-            T = max(T_phi, min(T_meas, 100.0 * T_phi))
-        return bool(
-            du * STEADY_SAFETY * T_u <= steady_tol and dphi * STEADY_SAFETY * T <= steady_tol
-        )
+    steady = SteadyCriterion((T_u, T_phi), steady_tol, t_min=t_min, safety=STEADY_SAFETY,
+                             measured_group=1, cap=100.0)
 
     k_gpd = RATES.index("Psi_gpd")
 
@@ -195,15 +179,20 @@ def simulate(
     n_dec = opts.outputs_per_decade
     first = min(-3.0, math.log10(t_max) - 1.0)
     out_t = np.logspace(first, math.log10(t_max), int(n_dec * (math.log10(t_max) - first)) + 1)
-    res = integrate(
-        model.rhs, y0, t_max=t_max, output_times=out_t, method=opts.method, rtol=opts.rtol,
-        atol=opts.atol, jac=model.jacobian, jac_banded=model.jacobian_banded,
-        bandwidth=model.bandwidth, steady=steady,
-        integrand=lambda t, y: rate_vector(model, y),
-        sign_changes=[SignChange("phase", psi_gpd, direction=-1, t_min=t_min,
-                                 component=k_gpd)],
-        max_wall_time=opts.max_wall_time, progress=progress,
-    )
+    phase = SignChange("phase", psi_gpd, direction=-1, t_min=t_min, component=k_gpd)
+    if opts.method == "BandedBDF":
+        # the whole run in one compiled loop (segen.stepper): the same steps as BandedBDF
+        res = run_shear_cell(model, y0, t_max=t_max, output_times=out_t, rtol=opts.rtol,
+                             atol=opts.atol, steady=steady, sign_change=phase,
+                             max_wall_time=opts.max_wall_time, progress=progress)
+    else:
+        res = integrate(
+            model.rhs, y0, t_max=t_max, output_times=out_t, method=opts.method,
+            rtol=opts.rtol, atol=opts.atol, jac=model.jacobian,
+            jac_banded=model.jacobian_banded, bandwidth=model.bandwidth,
+            steady=steady.new_test(), integrand=lambda t, y: rate_vector(model, y),
+            sign_changes=[phase], max_wall_time=opts.max_wall_time, progress=progress,
+        )
     return _dataset(model, res, opts)
 
 
@@ -255,7 +244,8 @@ class _Energetics:
     def __init__(self, model: ShearCell, res: Integration) -> None:
         E = energies(model, res.y)
         dE = energy_change(model, res.y, res.y[0])
-        R = np.array([rate_vector(model, y) for y in res.y])
+        R = res.rates if res.rates is not None else np.array([rate_vector(model, y)
+                                                              for y in res.y])
         self.energy = {name: E[:, k] for k, name in enumerate(ENERGIES)}
         self.energy_change = {name: dE[:, k] for k, name in enumerate(ENERGIES)}
         self.term = {name: R[:, k] for k, name in enumerate(RATES)}
