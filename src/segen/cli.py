@@ -140,6 +140,9 @@ def _build_parser() -> _Parser:
     from .regime_cli import add_parser as add_map_parser
 
     add_map_parser(sub)
+    from .dem import command as dem_command
+
+    dem_command.register(sub)
     return parser
 
 
@@ -349,6 +352,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from .regime_cli import run as run_map
 
                 return run_map(args)
+            if args.command == "dem":
+                from .dem import command as dem_command
+
+                return dem_command.main(args)
             return _cmd_study(args, paper=args.command == "paper")
         except InputError as e:
             print(f"segen: error: {e}", file=sys.stderr)
