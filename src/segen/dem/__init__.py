@@ -1,0 +1,1 @@
+"""Discrete-element ground truth: LAMMPS dumps, coarse-graining, closures, comparison."""
