@@ -1,0 +1,407 @@
+"""The continuum model's closures measured from coarse-grained particle fields.
+
+From the fields of :func:`segen.dem.coarse.coarse_grain` (profiles along z over time):
+
+* **Rheology.** ``mu = T_xz / p`` against ``I = |gammadot| dbar / sqrt(p / rho)``
+  (``docs/model.md``, constitutive laws), with ``gammadot = du/dz`` and
+  ``dbar = phi d_s + (1 - phi) d_l``, fitted by Jop et al. (2006)'s
+  ``mu(I) = mu1 + (mu2 - mu1) I / (I + I0)`` with ``I0`` fixed (the measured ``I``
+  spans too narrow a range to fix three constants): linear least squares in
+  ``(mu1, mu2)``. Beside it, the paper's constants for 143 um glass (Barker & Gray
+  2017: mu1 0.342, mu2 0.557, I0 0.069).
+* **Diffusivity.** ``D = sigma^2 / (2 lag)`` from the slope of the variance of the
+  grains' z displacement against lag (:func:`segen.dem.coarse.mean_square_displacement`),
+  per height bin, and ``cA = D / (|gammadot| dbar^2)`` (Utter & Behringer 2004).
+* **Segregation.** The small-grain flux relative to the mixture is, in the model,
+  ``q_s = -f phi (1 - phi) - D dphi/dz`` with
+  ``f = cB rho g |gammadot| dbar^2 S(phi) / p``, ``S = (R - 1) + cE (1 - phi) (R - 1)^2``
+  (Trewhela et al. 2021, paper eq. ``fsl``). With ``D`` from the measured ``cA``,
+  ``-(q_s + D dphi/dz) = c1 X (R - 1) + c2 X (R - 1)^2 (1 - phi)``,
+  ``X = rho g |gammadot| dbar^2 phi (1 - phi) / p``, is linear in ``c1 = cB`` and
+  ``c2 = cB cE``; least squares over all nodes and times.
+
+**Confidence intervals** (95 %) are batch means: the estimate is repeated on
+``n_blocks`` consecutive blocks of time windows (or, for ``cA``, on the height bins),
+and the interval is ``mean +- t_{0.975, n-1} s / sqrt(n)`` with ``s`` the standard
+deviation of the block estimates. They include the grains' sampling noise and the
+block-to-block drift, but not the choice of fit range or of the fixed ``I0``; ``cB``
+and ``cE`` are conditional on the measured ``cA`` (its own interval is not propagated).
+Nodes within ``wall_margin`` (default 1.5 large diameters) of either end of the layer
+are left out: the grains layer against a wall and the coarse-graining kernel is
+mirrored there.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from numpy.typing import NDArray
+
+from ..errors import InputError
+
+__all__ = [
+    "PAPER_CLOSURES",
+    "PAPER_FRICTION",
+    "Estimate",
+    "MeasuredClosures",
+    "local_state",
+    "fit_friction",
+    "fit_diffusivity",
+    "fit_segregation",
+    "measure_closures",
+]
+
+FloatArray = NDArray[np.float64]
+
+#: The paper's closure constants (table ``tab:params``; cA: Utter & Behringer 2004;
+#: cB, cE: Trewhela et al. 2021).
+PAPER_CLOSURES = {"cA": 0.108, "cB": 0.3744, "cE": 2.0957}
+#: Jop et al. (2006) constants for 143 um glass as used by Barker & Gray (2017).
+PAPER_FRICTION = {"mu1": 0.342, "mu2": 0.557, "I0": 0.069}
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A measured constant with its 95 % confidence interval.
+
+    Attributes
+    ----------
+    value : float
+        Mean of the block estimates.
+    low, high : float
+        The 95 % interval, ``value -+ t s / sqrt(n)``.
+    n : int
+        Number of blocks (or bins) behind the interval.
+    paper : float or None
+        The paper's value, for comparison.
+    """
+
+    value: float
+    low: float
+    high: float
+    n: int
+    paper: float | None = None
+
+    @classmethod
+    def from_blocks(cls, values: Sequence[float], paper: float | None = None) -> Estimate:
+        """Batch-means estimate and interval from per-block values (non-finite dropped)."""
+        from scipy.stats import t as student_t
+
+        v = np.asarray([x for x in values if math.isfinite(x)], dtype=float)
+        if v.size == 0:
+            return cls(math.nan, math.nan, math.nan, 0, paper)
+        if v.size == 1:
+            return cls(float(v[0]), -math.inf, math.inf, 1, paper)
+        half = float(student_t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+        return cls(float(v.mean()), float(v.mean() - half), float(v.mean() + half), int(v.size),
+                   paper)
+
+    @property
+    def half_width(self) -> float:
+        """Half the interval's width."""
+        return 0.5 * (self.high - self.low)
+
+    def text(self, spec: str = ".3g") -> str:
+        """``value [low, high]``, and the paper's value if known."""
+        s = f"{self.value:{spec}} [{self.low:{spec}}, {self.high:{spec}}]"
+        return s if self.paper is None else s + f" (paper {self.paper:{spec}})"
+
+
+@dataclass(frozen=True)
+class MeasuredClosures:
+    """The closures measured from one DEM run (see the module notes).
+
+    ``points`` holds the (I, mu) pairs of the steady window for plotting, ``rms_paper``
+    the RMS difference between the measured mu and the paper's mu(I) at the same I.
+    """
+
+    mu1: Estimate
+    mu2: Estimate
+    I0: float
+    cA: Estimate
+    cB: Estimate
+    cE: Estimate
+    I_range: tuple[float, float]
+    rms_paper_mu: float
+    rms_fit_mu: float
+    points: dict[str, list[float]] = field(repr=False, default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-ready; points dropped)."""
+        d = asdict(self)
+        d.pop("points")
+        return d
+
+
+# --- local state ---------------------------------------------------------------------
+def _attr(ds: xr.Dataset, name: str) -> float:
+    try:
+        return float(ds.attrs[name])
+    except KeyError:
+        raise InputError(f"fields lack the attribute {name!r} (not made by segen "
+                         "coarse-grain?)") from None
+
+
+def local_state(ds: xr.Dataset) -> dict[str, FloatArray]:
+    """Shear rate, mean diameter, inertial number and friction at every node and time.
+
+    Returns
+    -------
+    dict
+        ``gammadot`` [s-1] (``du/dz``), ``dbar`` [m], ``I`` [1], ``mu`` [1]
+        (``T_xz / p``, signed like ``gammadot``; NaN without stress fields),
+        ``dphi_dz`` [m-1], on (time, z).
+    """
+    d_s, d_l, rho = _attr(ds, "d_s"), _attr(ds, "d_l"), _attr(ds, "grain_density")
+    z = ds.z.values
+    u = ds.u.values
+    phi = ds.phi_s.values
+    gd = np.gradient(u, z, axis=-1)
+    dphi = np.gradient(phi, z, axis=-1)
+    dbar = phi * d_s + (1.0 - phi) * d_l
+    if "p" in ds and "T_xz" in ds:
+        p = ds.p.values
+        with np.errstate(invalid="ignore", divide="ignore"):
+            I = np.abs(gd) * dbar / np.sqrt(p / rho)
+            mu = ds.T_xz.values / p * np.sign(gd)
+    else:
+        I = mu = np.full_like(u, np.nan)
+    return {"gammadot": gd, "dbar": dbar, "I": I, "mu": mu, "dphi_dz": dphi}
+
+
+def _interior(ds: xr.Dataset, wall_margin: float | None) -> NDArray[np.bool_]:
+    """Nodes far enough from both ends of the layer and inside the packing (time, z)."""
+    d_l = _attr(ds, "d_l")
+    margin = 1.5 * d_l if wall_margin is None else wall_margin
+    z = ds.z.values
+    Phi = ds.solids_fraction.values
+    bulk = np.nanmedian(Phi)
+    filled = Phi > 0.8 * bulk  # the plate's height varies: above it the grid is empty
+    top = np.array([z[row].max() if row.any() else z[-1] for row in filled])
+    return np.asarray((z[None, :] >= z[0] + margin) & (z[None, :] <= top[:, None] - margin)
+                      & filled)
+
+
+def _blocks(n: int, n_blocks: int) -> list[NDArray[np.intp]]:
+    n_blocks = max(1, min(n_blocks, n))
+    return [b for b in np.array_split(np.arange(n), n_blocks) if b.size]
+
+
+def _steady_indices(ds: xr.Dataset, start: float) -> NDArray[np.intp]:
+    t = ds.time.values
+    if not 0 <= start < 1:
+        raise InputError(f"steady start {start!r} must be a fraction of the run in [0, 1)")
+    k0 = int(start * t.size)
+    return np.arange(k0, t.size)
+
+
+# --- rheology ------------------------------------------------------------------------
+def fit_friction(
+    ds: xr.Dataset, *, start: float = 0.5, n_blocks: int = 5, I0: float = PAPER_FRICTION["I0"],
+    wall_margin: float | None = None,
+) -> tuple[Estimate, Estimate, dict[str, FloatArray]]:
+    """``mu1``, ``mu2`` of ``mu(I) = mu1 + (mu2 - mu1) I/(I + I0)`` from the steady fields.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Coarse-grained fields with ``p`` and ``T_xz``.
+    start : float
+        Fraction of the run before the steady window [1].
+    n_blocks : int
+        Blocks of the steady window for the confidence interval.
+    I0 : float
+        Fixed inertial-number scale [1].
+    wall_margin : float, optional
+        Nodes this close to a wall are left out [m]; default 1.5 d_l.
+
+    Returns
+    -------
+    (Estimate, Estimate, dict)
+        ``mu1``, ``mu2`` and the block-averaged points ``I``, ``mu``, ``z``.
+    """
+    if "T_xz" not in ds:
+        raise InputError("the fields have no stress (the dump had no c_stress columns)")
+    idx = _steady_indices(ds, start)
+    est1, est2 = [], []
+    pts: dict[str, list[float]] = {"I": [], "mu": [], "z": []}
+    for b in _blocks(idx.size, n_blocks):
+        sub = ds.isel(time=idx[b]).mean("time", keep_attrs=True).expand_dims("time")
+        st = local_state(sub)
+        keep = _interior(sub, wall_margin)[0] & np.isfinite(st["I"][0]) & (st["I"][0] > 0)
+        I, mu = st["I"][0][keep], st["mu"][0][keep]
+        pts["I"] += list(I)
+        pts["mu"] += list(mu)
+        pts["z"] += list(sub.z.values[keep])
+        if I.size < 2:
+            continue
+        x = I / (I + I0)
+        A = np.stack([1 - x, x], axis=1)
+        coef, *_ = np.linalg.lstsq(A, mu, rcond=None)
+        est1.append(float(coef[0]))
+        est2.append(float(coef[1]))
+    return (Estimate.from_blocks(est1, PAPER_FRICTION["mu1"]),
+            Estimate.from_blocks(est2, PAPER_FRICTION["mu2"]),
+            {k: np.asarray(v) for k, v in pts.items()})
+
+
+# --- diffusivity ---------------------------------------------------------------------
+def fit_diffusivity(
+    ds: xr.Dataset, *, strain_range: tuple[float, float] = (0.5, 5.0),
+    wall_margin: float | None = None,
+) -> tuple[Estimate, dict[str, FloatArray]]:
+    """``cA = D / (|gammadot| dbar^2)`` from the z-displacement variance, per height bin.
+
+    ``D`` is half the least-squares slope of ``msd_z`` against lag over the lags whose
+    local strain ``|gammadot| lag`` lies in ``strain_range`` (past the ballistic start,
+    before the walls bound the displacements); all lags if fewer than two qualify.
+    ``gammadot`` and ``dbar`` are the steady-window means in the bin.
+
+    Returns
+    -------
+    (Estimate, dict)
+        ``cA`` over the bins, and per bin ``z``, ``D`` [m2 s-1], ``gammadot``, ``dbar``.
+    """
+    if "msd_z" not in ds:
+        raise InputError("the fields have no msd_z (coarse-grain with displacement "
+                         "statistics: the default for profiles)")
+    start_t = float(ds.attrs.get("msd_from_time", ds.time.values[0]))
+    steady = ds.sel(time=ds.time >= start_t)
+    if steady.sizes["time"] == 0:
+        steady = ds
+    st = local_state(steady.mean("time", keep_attrs=True).expand_dims("time"))
+    z = steady.z.values
+    inside = _interior(steady.mean("time", keep_attrs=True).expand_dims("time"),
+                       wall_margin)[0]
+    lag = ds.lag.values
+    out: dict[str, list[float]] = {"z": [], "D": [], "gammadot": [], "dbar": [], "cA": []}
+    for j, zb in enumerate(ds.z_msd.values):
+        k = int(np.argmin(np.abs(z - zb)))
+        if not inside[k]:
+            continue
+        gd, db = abs(float(st["gammadot"][0][k])), float(st["dbar"][0][k])
+        msd = ds.msd_z.values[:, j]
+        ok = np.isfinite(msd)
+        strain = gd * lag
+        sel = ok & (strain >= strain_range[0]) & (strain <= strain_range[1])
+        if sel.sum() < 2:
+            sel = ok
+        if sel.sum() < 2 or gd <= 0:
+            continue
+        slope = np.polyfit(lag[sel], msd[sel], 1)[0]
+        D = 0.5 * slope
+        out["z"].append(float(zb))
+        out["D"].append(D)
+        out["gammadot"].append(gd)
+        out["dbar"].append(db)
+        out["cA"].append(D / (gd * db**2))
+    return (Estimate.from_blocks(out["cA"], PAPER_CLOSURES["cA"]),
+            {k: np.asarray(v) for k, v in out.items()})
+
+
+# --- segregation ---------------------------------------------------------------------
+def fit_segregation(
+    ds: xr.Dataset, cA: float, *, start: float = 0.0, n_blocks: int = 5,
+    wall_margin: float | None = None, min_mixing: float = 0.05,
+) -> tuple[Estimate, Estimate]:
+    """``cB`` and ``cE`` from the species flux (see the module notes).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Coarse-grained fields with ``p`` (the closure's pressure).
+    cA : float
+        Diffusivity constant used for the diffusive part of the flux [1].
+    start : float
+        Fraction of the run skipped (the momentum transient is short; the default uses
+        the segregating transient too, where the flux is largest) [1].
+    n_blocks : int
+        Consecutive blocks of windows for the confidence interval.
+    min_mixing : float
+        Points with ``phi (1 - phi)`` below this are left out [1].
+
+    Returns
+    -------
+    (Estimate, Estimate)
+        ``cB`` and ``cE`` (``cE = c2 / c1`` per block).
+    """
+    if "p" not in ds:
+        raise InputError("the fields have no pressure (the dump had no c_stress columns)")
+    rho, g = _attr(ds, "grain_density"), _attr(ds, "gravity")
+    R = _attr(ds, "size_ratio")
+    idx = _steady_indices(ds, start)
+    st = local_state(ds)
+    inside = _interior(ds, wall_margin)
+    phi = ds.phi_s.values
+    p = ds.p.values
+    q = ds.q_s_z.values
+    gd = np.abs(st["gammadot"])
+    X = rho * g * gd * st["dbar"] ** 2 * phi * (1 - phi) / p
+    Y = -(q + cA * gd * st["dbar"] ** 2 * st["dphi_dz"])
+    good = inside & (phi * (1 - phi) >= min_mixing) & np.isfinite(X) & np.isfinite(Y) & (p > 0)
+    cB, cE = [], []
+    for b in _blocks(idx.size, n_blocks):
+        rows = idx[b]
+        m = good[rows]
+        x1 = (X[rows] * (R - 1))[m]
+        x2 = (X[rows] * (R - 1) ** 2 * (1 - phi[rows]))[m]
+        y = Y[rows][m]
+        if y.size < 3:
+            continue
+        coef, *_ = np.linalg.lstsq(np.stack([x1, x2], axis=1), y, rcond=None)
+        cB.append(float(coef[0]))
+        cE.append(float(coef[1] / coef[0]) if coef[0] != 0 else math.nan)
+    return (Estimate.from_blocks(cB, PAPER_CLOSURES["cB"]),
+            Estimate.from_blocks(cE, PAPER_CLOSURES["cE"]))
+
+
+def measure_closures(
+    ds: xr.Dataset, *, start: float = 0.5, n_blocks: int = 5,
+    wall_margin: float | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> MeasuredClosures:
+    """All closures of one run: mu(I), cA, cB, cE with 95 % intervals.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Coarse-grained fields (profiles along z over time, with stress and ``msd_z``).
+    start : float
+        Fraction of the run before the steady window of the rheology [1].
+    n_blocks : int
+        Blocks for the batch-means intervals.
+    wall_margin : float, optional
+        Nodes this close to a wall are left out [m]; default 1.5 d_l.
+    progress : callable, optional
+        Called with the name of each step.
+    """
+    from ..parameters import Rheology
+    from ..rheology import friction
+
+    mu1, mu2, pts = fit_friction(ds, start=start, n_blocks=n_blocks, wall_margin=wall_margin)
+    if progress:
+        progress("friction")
+    cA, _ = fit_diffusivity(ds, wall_margin=wall_margin)
+    if progress:
+        progress("diffusivity")
+    cB, cE = fit_segregation(ds, cA.value, n_blocks=n_blocks, wall_margin=wall_margin)
+    I0 = PAPER_FRICTION["I0"]
+    I, mu = pts["I"], pts["mu"]
+    paper_mu = friction(I, Rheology()) if I.size else np.empty(0)
+    fit_mu = mu1.value + (mu2.value - mu1.value) * I / (I + I0) if I.size else np.empty(0)
+
+    def rms(a: FloatArray) -> float:
+        return float(np.sqrt(np.mean(a**2))) if a.size else math.nan
+
+    return MeasuredClosures(
+        mu1=mu1, mu2=mu2, I0=I0, cA=cA, cB=cB, cE=cE,
+        I_range=(float(I.min()) if I.size else math.nan, float(I.max()) if I.size else math.nan),
+        rms_paper_mu=rms(mu - paper_mu), rms_fit_mu=rms(mu - fit_mu),
+        points={"I": list(map(float, I)), "mu": list(map(float, mu)),
+                "z": list(map(float, pts["z"]))},
+    )
