@@ -104,6 +104,9 @@ def _build_parser() -> _Parser:
     sweep.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     sweep.add_argument("--dask", help="Dask scheduler address, or 'local'")
     sub.add_parser("info", help="print the parameter table and the regularisation choices")
+    from .dem import analysis_cli
+
+    analysis_cli.register(sub)
     return parser
 
 
@@ -289,6 +292,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return _cmd_run(args)
             if args.command == "info":
                 return _cmd_info(args)
+            if args.command in ("coarse-grain", "dem-compare"):
+                from .dem import analysis_cli
+
+                return analysis_cli.main(args)
             return _cmd_study(args, paper=args.command == "paper")
         except UsageError as e:
             print(f"segen: error: {e}", file=sys.stderr)

@@ -26,7 +26,7 @@ and the interval is ``mean +- t_{0.975, n-1} s / sqrt(n)`` with ``s`` the standa
 deviation of the block estimates. They include the grains' sampling noise and the
 block-to-block drift, but not the choice of fit range or of the fixed ``I0``; ``cB``
 and ``cE`` are conditional on the measured ``cA`` (its own interval is not propagated).
-Nodes within ``wall_margin`` (default 1.5 large diameters) of either end of the layer
+Nodes within ``wall_margin`` (default one large diameter) of either end of the layer
 are left out: the grains layer against a wall and the coarse-graining kernel is
 mirrored there.
 """
@@ -175,16 +175,21 @@ def local_state(ds: xr.Dataset) -> dict[str, FloatArray]:
 
 
 def _interior(ds: xr.Dataset, wall_margin: float | None) -> NDArray[np.bool_]:
-    """Nodes far enough from both ends of the layer and inside the packing (time, z)."""
+    """Nodes at least ``wall_margin`` inside the layer, on (time, z).
+
+    The layer's top at each time is its equivalent depth ``int Phi dz / Phi_b``
+    (``Phi_b`` the median solids fraction of the packed nodes): the plate's height
+    varies, and above it the grid is empty.
+    """
+    from scipy.integrate import trapezoid
+
     d_l = _attr(ds, "d_l")
-    margin = 1.5 * d_l if wall_margin is None else wall_margin
+    margin = 1.0 * d_l if wall_margin is None else wall_margin
     z = ds.z.values
-    Phi = ds.solids_fraction.values
-    bulk = np.nanmedian(Phi)
-    filled = Phi > 0.8 * bulk  # the plate's height varies: above it the grid is empty
-    top = np.array([z[row].max() if row.any() else z[-1] for row in filled])
-    return np.asarray((z[None, :] >= z[0] + margin) & (z[None, :] <= top[:, None] - margin)
-                      & filled)
+    Phi = np.nan_to_num(ds.solids_fraction.values)
+    bulk = float(np.median(Phi[Phi > 0.3 * Phi.max()]))
+    top = z[0] + trapezoid(Phi, z, axis=-1) / bulk
+    return np.asarray((z[None, :] >= z[0] + margin) & (z[None, :] <= top[:, None] - margin))
 
 
 def _blocks(n: int, n_blocks: int) -> list[NDArray[np.intp]]:
@@ -218,7 +223,7 @@ def fit_friction(
     I0 : float
         Fixed inertial-number scale [1].
     wall_margin : float, optional
-        Nodes this close to a wall are left out [m]; default 1.5 d_l.
+        Nodes this close to a wall are left out [m]; default 1 d_l.
 
     Returns
     -------
@@ -376,7 +381,7 @@ def measure_closures(
     n_blocks : int
         Blocks for the batch-means intervals.
     wall_margin : float, optional
-        Nodes this close to a wall are left out [m]; default 1.5 d_l.
+        Nodes this close to a wall are left out [m]; default 1 d_l.
     progress : callable, optional
         Called with the name of each step.
     """

@@ -46,6 +46,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -372,8 +373,8 @@ def coarse_grain(
     stress_includes_kinetic : bool, optional
         Whether the dump's per-atom stress holds LAMMPS's kinetic term ``-m v v``
         (``compute stress/atom`` with no keyword, the default: True) or only the
-        virial (``virial`` keyword). Read from ``run["stress_atom_keywords"]`` when
-        given there.
+        virial (``pair`` or ``virial`` keywords). Default: read from the
+        ``compute stress/atom`` command recorded in ``run["dump"]["stress"]``.
     grain_density, gravity : float, optional
         Intrinsic grain density [kg m-3] and gravity [m s-2] for dumps without
         ``run``; with ``run`` the SI values are its ``si_*`` entries.
@@ -432,8 +433,7 @@ def coarse_grain(
     else:
         mass = (rho_si / units.density) * volume
     if stress_includes_kinetic is None:
-        kw = run.get("stress_atom_keywords")
-        stress_includes_kinetic = kw is None or kw in ([], "", "NULL") or "ke" in kw
+        stress_includes_kinetic = _stress_has_kinetic(run)
     width = 0.5 * d_l if width is None else float(width)
     spacing = 0.25 * width if spacing is None else float(spacing)
     if not (spacing > 0 and width > 0):
@@ -513,8 +513,10 @@ def coarse_grain(
         "units": "1", "long_name": "snapshots averaged in the window"})
     if msd_from is not None and len(snapshots) >= 3 and counts == {"z": n_z}:
         msd = mean_square_displacement(snapshots, start=msd_from, max_lag=msd_max_lag,
-                                       bin_width=d_l, z_range=(lo, hi))
-        out = out.assign_coords(lag=("lag", msd["lag"] * dt * units.time,
+                                       bin_width=0.5 * d_l, z_range=(lo, hi))
+        # lags are counted in snapshots: in time, the steps between snapshots x dt
+        step_gap = float(np.median(np.diff([s.timestep for s in snapshots])))
+        out = out.assign_coords(lag=("lag", msd["lag"] * step_gap * dt * units.time,
                                      {"units": "s", "long_name": "lag"}),
                                 z_msd=("z_msd", (msd["z"] - lo) * L_,
                                        {"units": "m", "long_name": "bin centre of the "
@@ -557,6 +559,24 @@ def coarse_grain(
         "si_length_scale": units.length,
     })
     return out
+
+
+def _stress_has_kinetic(run: Mapping[str, Any]) -> bool:
+    """Whether ``compute stress/atom`` had its kinetic term, from ``run.json``.
+
+    ``compute ID group stress/atom temp-ID keyword ...`` includes every term when no
+    keyword is given and only the named ones otherwise (``ke`` is the kinetic term).
+    The engine records the command in ``run["dump"]["stress"]``; without a record the
+    LAMMPS default (all terms) is assumed.
+    """
+    text = str(run.get("dump", {}).get("stress", "")) if isinstance(run.get("dump"), dict) \
+        else ""
+    m = re.search(r"stress/atom\s+\S+((?:\s+(?:ke|pair|bond|angle|dihedral|improper|kspace|"
+                  r"fix|virial))*)", text)
+    if m is None:
+        return True
+    keywords = m.group(1).split()
+    return not keywords or "ke" in keywords
 
 
 def _window_sums(
