@@ -87,7 +87,8 @@ def register(sub: Any) -> None:
                       "plate.txt, fields.nc or dumps/)")
     cmp_.add_argument("-o", "--output", type=Path, help="output folder (default DIR/compare)")
     cmp_.add_argument("--fields", type=Path, help="coarse-grained fields (default "
-                      "DIR/fields.nc, else the dumps are coarse-grained)")
+                      "DIR/fields.nc or OUTPUT/fields.nc, else the dumps are "
+                      "coarse-grained into OUTPUT/fields.nc)")
     cmp_.add_argument("--start", type=_fraction, default=0.5, help="fraction of the record "
                       "before the steady window (default 0.5)")
     cmp_.add_argument("--cells", type=_count, default=100, help="cells of the continuum runs")

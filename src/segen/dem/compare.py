@@ -401,8 +401,8 @@ def compare_run(
     out : path, optional
         Output directory (default ``run_dir/compare``).
     fields : xarray.Dataset, optional
-        Coarse-grained fields (default ``run_dir/fields.nc``, else the dumps are
-        coarse-grained with the defaults and written to ``out/fields.nc``).
+        Coarse-grained fields (default ``run_dir/fields.nc`` or ``out/fields.nc``, else
+        the dumps are coarse-grained with the defaults and written to ``out/fields.nc``).
     start : float
         Fraction of the DEM record before its steady window [1].
     n_cells : int
@@ -425,10 +425,11 @@ def compare_run(
     run = read_run_info(run_dir / "run.json")
     plate = read_plate(run_dir / "plate.txt") if (run_dir / "plate.txt").exists() else None
     if fields is None:
-        if (run_dir / "fields.nc").exists():
+        found = [f for f in (run_dir / "fields.nc", out / "fields.nc") if f.exists()]
+        if found:
             from ..io import load
 
-            fields = load(run_dir / "fields.nc")
+            fields = load(found[0])
         else:
             dumps = sorted((run_dir / "dumps").glob("*.dump"))
             if not dumps:
