@@ -352,12 +352,12 @@ def validate(ds: xr.Dataset) -> FieldData:
         if d not in ("x", "y"):
             raise _fail("attribute periodic", f"{d!r} is not a horizontal direction (x, y)")
         c = coords[d]
-        if c is None:
-            raise _fail("attribute periodic", f"names {d!r}, which the fields do not have")
+        if c is None:  # averaged over: profiles of a periodic cell say "x y" (docs/budget.md)
+            continue
         dx = np.diff(c)
         if not np.allclose(dx, dx[0], rtol=1e-9, atol=0.0):
             raise _fail(d, "a periodic direction must be uniformly spaced")
-    periodic = frozenset(names)
+    periodic = frozenset(d for d in names if coords[d] is not None)
     if zb is not None:
         for d in ("x", "y"):
             if coords[d] is not None and d not in periodic:

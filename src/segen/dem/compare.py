@@ -458,7 +458,17 @@ def compare_run(
     cal_c = {"cA": measured.cA.value, "cB": measured.cB.value, "cE": measured.cE.value}
     bud = gp_budget_of_fields(ds, cal_c if all(map(math.isfinite, cal_c.values())) else paper_c)
     bud_paper = gp_budget_of_fields(ds, paper_c)
-    closure = budget_closure(t, bud["E_gp"], bud["Psi_c"] + bud["Psi_q"])
+    # segen budget (docs/budget.md) on the DEM fields: its terms with segen's (the
+    # paper's) closures and the measured conversion; the closure test on its numbers
+    from ..budget import budget as segen_budget
+
+    sb = segen_budget(ds, species="s")
+    sbv = {k: np.asarray(sb[k].values, dtype=float) for k in (
+        "E_gp", "Sigma_gp", "Psi_c", "Psi_gps", "Psi_gpd", "Psi_gp_measured") if k in sb}
+    closure = budget_closure(t, sbv["E_gp"], sbv["Psi_c"] + sbv["Psi_gp_measured"])
+    segen_budget_steady = {
+        k: float(np.mean(_steady_arr(v, start)) / (e_scale if k == "E_gp" else r_scale))
+        for k, v in sbv.items()}
     dem = _Series("DEM", strain, z / h, phi, ds.u.values / u0, Phi / Phi_b,
                   bud["E_gp"] / e_scale, bud["Psi_q"] / r_scale)
     sep_dem = separation(z, phi, Phi) / h
@@ -508,6 +518,7 @@ def compare_run(
                 "steady": bool(abs(drift) <= 0.1 * abs(change)),
                 "separation_end": float(np.mean(sep_dem[-max(1, sep_dem.size // 5):])),
                 "budget_closure": closure,
+                "segen_budget_steady": segen_budget_steady,
                 "Psi_q_steady": float(np.mean(_steady_arr(bud["Psi_q"], start)) / r_scale),
                 "Psi_gps_minus_Psi_gpd_steady_calibrated": float(np.mean(_steady_arr(
                     bud.get("Psi_gps", np.nan) - bud.get("Psi_gpd", np.nan), start)) / r_scale),
@@ -604,7 +615,7 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
         ax[0].plot(s.u[-1], s.z, color=colours.get(s.label), label=f"segen, {s.label}")
         ax[1].plot(s.phi[-1], s.z, color=colours.get(s.label), label=f"segen, {s.label}")
     ax[0].set(xlabel="u / u0", ylabel="z / h", title="steady velocity")
-    ax[1].set(xlabel="phi_s", title="steady concentration (continuum: its steady state)")
+    ax[1].set(xlabel="phi_s", title="steady concentration")
     ax[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(figdir / "steady_profiles.png", dpi=120)
@@ -652,8 +663,14 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
     ax[0].set(xlabel="strain t u0/h", ylabel="E_gp / (rho Phi g h^2)", title="GPE of the "
               "small grains")
     ax[0].legend(fontsize=8)
-    ax[1].plot(dem.strain, bud["Psi_q"] / r_scale, "k.", ms=3,
-               label="DEM measured Psi_q (flux)")
+    ax[1].plot(dem.strain, bud["Psi_q"] / r_scale, ".", color="0.6", ms=3,
+               label="DEM measured Psi_q (flux), each snapshot")
+    n_avg = max(1, min(11, dem.strain.size // 5))
+    if n_avg > 1:
+        kern = np.ones(n_avg) / n_avg
+        ax[1].plot(np.convolve(dem.strain, kern, "valid"),
+                   np.convolve(bud["Psi_q"] / r_scale, kern, "valid"), "k-",
+                   label=f"DEM measured Psi_q, running mean of {n_avg}")
     if "Psi_gps" in bud:
         ax[1].plot(dem.strain, (bud["Psi_gps"] - bud["Psi_gpd"]) / r_scale, "C3-", lw=1,
                    label="DEM fields, calibrated closures: Psi_gps - Psi_gpd")
@@ -696,6 +713,7 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
 def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
                  figs: dict[str, str]) -> str:
     c = r["cell"]
+    cont = r["continuum"]
     b = r["dem"]["budget_closure"]
     verdict = ("closes within its sampling error (|residual| <= 2 standard errors)"
                if abs(b["t_value"]) <= 2 else "does NOT close within two standard errors")
@@ -742,10 +760,10 @@ def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
         "",
         "## The continuum model against the DEM",
         "",
-        "| | DEM | " + " | ".join(f"segen, {k}" for k in r["continuum"]) + " |",
-        "|---|---|" + "---|" * len(r["continuum"]),
+        "| | DEM | " + " | ".join(f"segen, {k}" for k in cont) + " |",
+        "|---|---|" + "---|" * len(cont),
     ]
-    cont = r["continuum"]
+    sbs = r["dem"]["segen_budget_steady"]
 
     def row(label: str, dem_v: Any, key: str, spec: str = ".3g") -> str:
         return (f"| {label} | {_fmt(dem_v, spec)} | "
@@ -775,9 +793,26 @@ def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
         "",
         "## Energetics",
         "",
-        "On the DEM fields the GPE of the small grains changes by convection Psi_c and by "
-        "the measured conversion Psi_q (the relative species flux); the walls are closed, "
-        "so dE_gp/dt = Psi_c + Psi_q. Over the record:",
+        "`segen budget` on the DEM fields (small grains; closure terms with segen's "
+        "closures, i.e. the paper's), means over the steady window, beside the continuum's "
+        "steady values (energies / rho Phi g h^2, rates / rho Phi g h u0):",
+        "",
+        "| | DEM fields (segen budget) | " + " | ".join(f"segen, {k}" for k in cont) + " |",
+        "|---|---|" + "---|" * len(cont),
+        f"| E_gp | {_fmt(sbs.get('E_gp'))} | "
+        + " | ".join(_fmt(v.get('E_gp_steady')) for v in cont.values()) + " |",
+        f"| Psi_gps | {_fmt(sbs.get('Psi_gps'))} | "
+        + " | ".join(_fmt(v.get('Psi_gps_steady')) for v in cont.values()) + " |",
+        f"| Psi_gpd | {_fmt(sbs.get('Psi_gpd'))} | "
+        + " | ".join(_fmt(v.get('Psi_gpd_steady')) for v in cont.values()) + " |",
+        f"| measured conversion Psi_gp_measured | {_fmt(sbs.get('Psi_gp_measured'))} | "
+        + " | ".join("(= Psi_gps - Psi_gpd)" for _ in cont.values()) + " |",
+        f"| Psi_c (convection) | {_fmt(sbs.get('Psi_c'))} | "
+        + " | ".join("0" for _ in cont.values()) + " |",
+        "",
+        "The GPE of the small grains changes by convection Psi_c and by the measured "
+        "conversion Psi_gp_measured (the relative species flux); the walls are closed, so "
+        "dE_gp/dt = Psi_c + Psi_gp_measured. Over the record:",
         "",
         f"- change of E_gp: {b['change']:.4g} J/m2; residual of the budget "
         f"{b['residual']:.3g} J/m2 ({_fmt(b['relative'], '.2%')} of the integrated |rate|), "
