@@ -127,3 +127,20 @@ def test_bad_input_is_one_line_and_exit_2(argv, message, capsys, tmp_path, monke
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_own_gpe_terms_agree_with_segen_budget(tmp_path):
+    """gp_budget_of_fields and segen budget compute E_gp, Psi_c and the measured
+    conversion independently from the same fields (trapezoidal rule both)."""
+    from segen.budget import budget
+
+    d = make_run(tmp_path / "run", n_snap=6, gap=5.0, lx=4.0, ly=4.0, seed=8)
+    ds = coarse_grain(read_dump(d / "dumps" / "particles.dump"),
+                      run=read_run_info(d / "run.json"), msd_from=None)
+    mine = gp_budget_of_fields(ds)
+    theirs = budget(ds, species="s")
+    np.testing.assert_allclose(mine["E_gp"], theirs.E_gp.values, rtol=1e-10)
+    scale = np.abs(theirs.Psi_c.values).max()
+    np.testing.assert_allclose(mine["Psi_c"], theirs.Psi_c.values, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(mine["Psi_q"], theirs.Psi_gp_measured.values, rtol=1e-9,
+                               atol=1e-12 * scale)
