@@ -348,3 +348,34 @@ def test_time_window_averages_snapshots():
     np.testing.assert_allclose(ds.u.values, np.where(True, [[1.0], [4.0]], 0) + 0 * ds.u.values)
     with pytest.raises(InputError):
         fields(snaps, window=7)
+
+
+def test_grid_2d_fields_are_uniform_along_the_periodic_axis():
+    """A sheared uniform packing on an (x, z) grid: the x-average of the 2-D fields is
+    the profile, and every column agrees with it within its sampling error."""
+    gdot, sig_v = 20.0, 0.03
+    n_l = n_for_fraction(PHI0 / 2, DL)
+    n_s = n_for_fraction(PHI0 / 2, DS)
+
+    def make(rng):
+        z = np.concatenate([rng.uniform(0, H, n_l), rng.uniform(0, H, n_s)])
+        d = np.concatenate([np.full(n_l, DL), np.full(n_s, DS)])
+        vel = rng.normal(0, sig_v, (z.size, 3))
+        vel[:, 0] += gdot * z
+        x = rng.uniform(0, LX, z.size)
+        snap = snapshot(z, d, vel, x=x, stress=np.zeros((z.size, 6)), rng=rng)
+        return (fields([snap], width=WIDTH, grid=(4, 33), stress_includes_kinetic=False),
+                fields([snap], width=WIDTH, spacing=H / 32, stress_includes_kinetic=False))
+
+    runs = _replicates(make, m=10)
+    two, one = [r[0] for r in runs], [r[1] for r in runs]
+    # extensive fields: the x-average of the 2-D field is the 1-D profile exactly
+    for a, b in zip(two, one, strict=True):
+        for ext in (lambda f: f.solids_fraction, lambda f: f.solids_fraction * f.u):
+            np.testing.assert_allclose(ext(a).values[0].mean(axis=0), ext(b).values[0],
+                                       rtol=1e-9)
+    # every column agrees with the profile within its sampling error
+    for name in ("solids_fraction", "u", "T_zz"):
+        prof = np.mean([b[name].values[0] for b in one], axis=0)
+        for col in range(4):
+            _within([a[name].values[0][col] for a in two], prof, k=5.0)

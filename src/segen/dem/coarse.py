@@ -452,6 +452,10 @@ def coarse_grain(
     axes: list[_Axis] = []
     for name, n in counts.items():
         if name == "z":
+            if n != z_nodes.size:  # --grid gives the z count itself
+                if n < 3:
+                    raise InputError("--grid: z needs at least 3 nodes")
+                z_nodes = np.linspace(lo, hi, n)
             axes.append(_Axis("z", z_nodes, None))
         else:
             a0, a1 = box[_AXIS[name]]
