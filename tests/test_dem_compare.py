@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
-from dem_synthetic import make_run
 
+from dem_synthetic import make_run
 from segen.cli import main
 from segen.dem.coarse import coarse_grain, read_run_info
 from segen.dem.compare import (
