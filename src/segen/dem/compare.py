@@ -466,6 +466,16 @@ def compare_run(
     sbv = {k: np.asarray(sb[k].values, dtype=float) for k in (
         "E_gp", "Sigma_gp", "Psi_c", "Psi_gps", "Psi_gpd", "Psi_gp_measured") if k in sb}
     closure = budget_closure(t, sbv["E_gp"], sbv["Psi_c"] + sbv["Psi_gp_measured"])
+    # The sharper form: the small grains' GPE relative to phibar times the mixture's,
+    # which removes most of the whole layer's coherent vertical motion from the rates.
+    rho_g = cell.grain_density * cell.gravity
+    E_mix = rho_g * trapezoid(np.nan_to_num(ds.solids_fraction.values) * z, z, axis=-1)
+    R_mix = rho_g * trapezoid(np.nan_to_num(ds.solids_fraction.values * ds.w.values), z,
+                              axis=-1)
+    pm = cell.phi_mean
+    closure_rel = budget_closure(t, sbv["E_gp"] - pm * E_mix,
+                                 sbv["Psi_c"] + sbv["Psi_gp_measured"] - pm * R_mix)
+    closure_particles = _particle_closure(run_dir, run, pm)
     segen_budget_steady = {
         k: float(np.mean(_steady_arr(v, start)) / (e_scale if k == "E_gp" else r_scale))
         for k, v in sbv.items()}
@@ -481,6 +491,9 @@ def compare_run(
     ok_cal = (all(math.isfinite(v) for v in (*cal_c.values(), *fr.values()))
               and cal_c["cA"] > 0 and cal_c["cB"] >= 0 and fr["mu2"] > fr["mu1"] > 0)
     if ok_cal:
+        if cal_c["cE"] < 0:
+            notes.append(f"The measured cE ({cal_c['cE']:.3g}) is negative; the calibrated "
+                         "continuum run uses cE = 0 (segen's closures need cE >= 0).")
         cal_c["cE"] = max(cal_c["cE"], 0.0)
         variants["calibrated closures"] = (cal_c, fr)
     else:
@@ -519,6 +532,8 @@ def compare_run(
                 "steady": bool(abs(drift) <= 0.1 * abs(change)),
                 "separation_end": float(np.mean(sep_dem[-max(1, sep_dem.size // 5):])),
                 "budget_closure": closure,
+                "budget_closure_relative": closure_rel,
+                "budget_closure_relative_particles": closure_particles,
                 "segen_budget_steady": segen_budget_steady,
                 "Psi_q_steady": float(np.mean(_steady_arr(bud["Psi_q"], start)) / r_scale),
                 "Psi_gps_minus_Psi_gpd_steady_calibrated": float(np.mean(_steady_arr(
@@ -575,6 +590,31 @@ def compare_run(
     for name, cds in runs.items():
         save(cds, out / f"continuum_{name.split()[0]}.nc")
     return result
+
+
+def _particle_closure(run_dir: Path, run: Mapping[str, Any], phi_mean: float
+                      ) -> dict[str, float] | None:
+    """The relative GPE budget test on the grains themselves (no kernel), if dumps exist.
+
+    ``E = sum_small V z - phibar sum V z`` against ``sum_small V w - phibar sum V w``:
+    the same test without coarse-graining, to tell its errors from the dump's own.
+    """
+    from .coarse import small_species
+    from .dump import read_dump
+
+    dumps = sorted((run_dir / "dumps").glob("*.dump"))
+    if not dumps:
+        return None
+    snaps = read_dump(dumps)
+    small = small_species(snaps[0], run.get("small_types"))
+    d = snaps[0]["diameter"] if snaps[0].has("diameter") else 2 * snaps[0]["radius"]
+    V = math.pi / 6 * d**3
+    E = np.array([np.sum(V[small] * s["z"][small]) - phi_mean * np.sum(V * s["z"])
+                  for s in snaps])
+    R = np.array([np.sum(V[small] * s["vz"][small]) - phi_mean * np.sum(V * s["vz"])
+                  for s in snaps])
+    t = np.array([s.timestep for s in snaps], dtype=float) * float(run.get("timestep", 1.0))
+    return budget_closure(t, E, R)
 
 
 def _json(o: Any) -> Any:
@@ -717,6 +757,12 @@ def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
     c = r["cell"]
     cont = r["continuum"]
     b = r["dem"]["budget_closure"]
+    br = r["dem"]["budget_closure_relative"]
+    bp = r["dem"]["budget_closure_relative_particles"]
+    strength_rel = br["standard_error"] / abs(br["change"]) if br["change"] else math.inf
+    verdict_rel = ("closes within its sampling error" if abs(br["t_value"]) <= 2
+                   else "does NOT close within two standard errors")
+    strength = (b["standard_error"] / abs(b["change"]) if b["change"] else math.inf)
     verdict = ("closes within its sampling error (|residual| <= 2 standard errors)"
                if abs(b["t_value"]) <= 2 else "does NOT close within two standard errors")
     steady_text = (
@@ -821,7 +867,24 @@ def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
         f"- change of E_gp: {b['change']:.4g} J/m2; residual of the budget "
         f"{b['residual']:.3g} J/m2 ({_fmt(b['relative'], '.2%')} of the integrated |rate|), "
         f"standard error {b['standard_error']:.3g} J/m2 from the {b['n']} intervals: "
-        f"the residual is {_fmt(b['t_value'], '.2f')} standard errors ({verdict}).",
+        f"the residual is {_fmt(b['t_value'], '.2f')} standard errors ({verdict}). "
+        f"The standard error is {_fmt(strength)} times the change of E_gp: the "
+        "instantaneous velocities of the snapshots (collisional fluctuations and the "
+        "plate's vertical motion) dominate it, so "
+        + ("the test is weak; denser dumps would sharpen it." if strength > 0.5 else
+           "the test resolves the change."),
+        f"- the sharper form, the small grains' GPE relative to phibar times the "
+        f"mixture's (most of the layer's coherent vertical motion cancels): residual "
+        f"{br['residual']:.3g} J/m2 ({_fmt(br['relative'], '.2%')}), standard error "
+        f"{br['standard_error']:.3g} J/m2 ({_fmt(strength_rel)} times the change "
+        f"{br['change']:.4g} J/m2): {_fmt(br['t_value'], '.2f')} standard errors "
+        f"({verdict_rel})" + (
+            f"; the same test on the grains themselves, without coarse-graining: "
+            f"{_fmt(bp['t_value'], '.2f')} standard errors and "
+            f"{_fmt(bp['relative'], '.2%')} (what is left there is the dump's own "
+            "sampling of positions and velocities, not the kernel's)."
+            if bp else ".")
+        + "",
         f"- steady conversion (last half, / rho Phi g h u0): measured Psi_q "
         f"{_fmt(r['dem']['Psi_q_steady'])}; Psi_gps - Psi_gpd of the calibrated closures on "
         f"the same fields {_fmt(r['dem']['Psi_gps_minus_Psi_gpd_steady_calibrated'])}; of "
