@@ -656,8 +656,8 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
     for s in series[1:]:
         ax[0].plot(s.u[-1], s.z, color=colours.get(s.label), label=f"segen, {s.label}")
         ax[1].plot(s.phi[-1], s.z, color=colours.get(s.label), label=f"segen, {s.label}")
-    ax[0].set(xlabel="u / u0", ylabel="z / h", title="steady velocity")
-    ax[1].set(xlabel="phi_s", title="steady concentration")
+    ax[0].set(xlabel="u / u0", ylabel="z / h", title="velocity: DEM late record, segen steady")
+    ax[1].set(xlabel="phi_s", title="concentration: DEM late record, segen steady")
     ax[0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(figdir / "steady_profiles.png", dpi=120)
