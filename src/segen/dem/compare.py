@@ -617,6 +617,10 @@ def _particle_closure(run_dir: Path, run: Mapping[str, Any], phi_mean: float
     return budget_closure(t, E, R)
 
 
+def _interval(e: Any) -> str:
+    return f"{_fmt(e.value)} [{_fmt(e.low)}, {_fmt(e.high)}]"
+
+
 def _json(o: Any) -> Any:
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
@@ -792,11 +796,11 @@ def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
         "",
         "| constant | DEM | paper |",
         "|---|---|---|",
-        f"| mu1 (I0 = {m.I0} fixed) | {m.mu1.text()} | {PAPER_FRICTION['mu1']} |",
-        f"| mu2 | {m.mu2.text()} | {PAPER_FRICTION['mu2']} |",
-        f"| cA | {m.cA.text()} | {PAPER_CLOSURES['cA']} |",
-        f"| cB | {m.cB.text()} | {PAPER_CLOSURES['cB']} |",
-        f"| cE | {m.cE.text()} | {PAPER_CLOSURES['cE']} |",
+        f"| mu1 (I0 = {m.I0} fixed) | {_interval(m.mu1)} | {PAPER_FRICTION['mu1']} |",
+        f"| mu2 | {_interval(m.mu2)} | {PAPER_FRICTION['mu2']} |",
+        f"| cA | {_interval(m.cA)} | {PAPER_CLOSURES['cA']} |",
+        f"| cB | {_interval(m.cB)} | {PAPER_CLOSURES['cB']} |",
+        f"| cE | {_interval(m.cE)} | {PAPER_CLOSURES['cE']} |",
         "",
         f"Measured I spans {_fmt(m.I_range[0])} to {_fmt(m.I_range[1])}; the RMS difference "
         f"of the measured mu from the paper's mu(I) at the same I is "
@@ -818,7 +822,7 @@ def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
                 + " | ".join(_fmt(v.get(key), spec) for v in cont.values()) + " |")
 
     lines += [
-        row("steady M", r["dem"]["M"], "M"),
+        row("steady M (DEM: second half of its record)", r["dem"]["M"], "M"),
         row("segregation strain (1 - 1/e of the separation)", r["dem"]["segregation_strain"],
             "segregation_strain"),
         row("segregation-time ratio DEM / segen", None,
