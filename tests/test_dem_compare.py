@@ -100,6 +100,11 @@ def test_coarse_grain_and_dem_compare_commands(synthetic_run, tmp_path, capsys):
     assert ds.z.attrs["units"] == "m" and ds.time.attrs["units"] == "s"
     assert ds.attrs["periodic"] == "x y" and ds.attrs["grain_density"] == 2500.0
     assert ds.attrs["stress_includes_kinetic"] == 1  # no record in run.json: LAMMPS default
+    # the fields are in the schema of segen budget, which runs on them
+    capsys.readouterr()
+    assert main(["budget", str(fields), "--json"]) == 0
+    terms = json.loads(capsys.readouterr().out)
+    assert terms
     out = tmp_path / "cmp"
     assert main(["dem-compare", str(d), "--fields", str(fields), "-o", str(out),
                  "--cells", "30", "-q"]) == 0
