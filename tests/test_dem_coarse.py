@@ -379,3 +379,29 @@ def test_grid_2d_fields_are_uniform_along_the_periodic_axis():
         prof = np.mean([b[name].values[0] for b in one], axis=0)
         for col in range(4):
             _within([a[name].values[0][col] for a in two], prof, k=5.0)
+
+
+def test_displacement_variance_of_a_random_walk_is_2_D_lag():
+    """Grains on a random walk in z with drift: the binned displacement variance is
+    2 D lag (the drift removed), within its chi-square sampling error."""
+    from segen.dem.coarse import mean_square_displacement
+
+    rng = np.random.default_rng(11)
+    n, n_snap, D, dt, drift = 3000, 30, 2.0e-9, 0.01, -1e-3  # [m2 s-1], [s], [m s-1]
+    z0 = rng.uniform(0.3 * H, 0.7 * H, n)  # far from the walls over the record
+    steps = rng.normal(0, math.sqrt(2 * D * dt), (n_snap - 1, n)) + drift * dt
+    z = np.vstack([z0, z0 + np.cumsum(steps, axis=0)])
+    snaps = [snapshot(z[k], np.full(n, DL), np.zeros((n, 3)), step=k,
+                      rng=np.random.default_rng(0)) for k in range(n_snap)]
+    out = mean_square_displacement(snaps, start=0.0, max_lag=10, bin_width=0.2 * H,
+                                   z_range=(0.0, H))
+    lag = out["lag"] * dt
+    expected = 2 * D * lag
+    filled = out["count"] > 1000
+    assert filled.sum() >= 2
+    for j in np.nonzero(filled)[0]:
+        got = out["msd"][:, j]
+        # relative standard error of a variance from N independent samples: sqrt(2/N);
+        # the start snapshots overlap, so allow a few times that
+        tol = 6 * np.sqrt(2 * out["lag"] / out["count"][j])
+        np.testing.assert_array_less(np.abs(got / expected - 1), tol)
