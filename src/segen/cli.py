@@ -5,6 +5,9 @@
 ``segen sweep``  any study described by a TOML file
 ``segen info``   the parameter table and the regularisation choices
 ``segen map``    regime maps of the steady state (:mod:`segen.regime_cli`)
+``segen budget`` energy budgets of any flow field from a netCDF file
+``segen dem``    the shear cell as a LAMMPS discrete-element simulation
+``segen coarse-grain``, ``segen dem-compare``  DEM dumps to fields; the model beside them
 
 Errors by kind: bad input (:class:`segen.errors.InputError`: a value out of range, a
 malformed file, an unknown option) ends in one line on stderr and exit status 2; any
@@ -143,6 +146,12 @@ def _build_parser() -> _Parser:
     from .dem import command as dem_command
 
     dem_command.register(sub)
+    from .budget_cli import add_parser as add_budget_parser
+
+    add_budget_parser(sub)
+    from .dem import analysis_cli
+
+    analysis_cli.register(sub)
     return parser
 
 
@@ -356,6 +365,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from .dem import command as dem_command
 
                 return dem_command.main(args)
+            if args.command == "budget":
+                from .budget_cli import run as run_budget
+
+                return run_budget(args)
+            if args.command in ("coarse-grain", "dem-compare"):
+                from .dem import analysis_cli
+
+                return analysis_cli.main(args)
             return _cmd_study(args, paper=args.command == "paper")
         except InputError as e:
             print(f"segen: error: {e}", file=sys.stderr)

@@ -12,7 +12,10 @@ library path; :func:`segen.dem.run.open_lammps` loads it with :mod:`ctypes` befo
 importing ``lammps``, so no ``LD_LIBRARY_PATH`` is needed.
 
 Modules: :mod:`~segen.dem.config` (the configuration and the numbers derived from it),
-:mod:`~segen.dem.lammps_input` (the input script), :mod:`~segen.dem.run` (running it).
+:mod:`~segen.dem.lammps_input` (the input script), :mod:`~segen.dem.run` (running it);
+:mod:`~segen.dem.dump` (reading LAMMPS dumps), :mod:`~segen.dem.coarse` (coarse-graining
+into the fields of ``segen budget``), :mod:`~segen.dem.closures` (closures measured from
+the particles), :mod:`~segen.dem.compare` (the continuum model beside a DEM run).
 Nothing here imports LAMMPS until a run starts.
 """
 
