@@ -4,13 +4,20 @@
 ``segen paper``  the paper's study: 18 runs, figures, fits and report
 ``segen sweep``  any study described by a TOML file
 ``segen info``   the parameter table and the regularisation choices
+``segen map``    regime maps of the steady state (:mod:`segen.regime_cli`)
 ``segen budget`` energy budgets of any flow field from a netCDF file
+``segen dem``    the shear cell as a LAMMPS discrete-element simulation
+``segen coarse-grain``, ``segen dem-compare``  DEM dumps to fields; the model beside them
 
 Errors by kind: bad input (:class:`segen.errors.InputError`: a value out of range, a
 malformed file, an unknown option) ends in one line on stderr and exit status 2; any
 other failure of a computation (a solver failure, a failed root find, a run of a study
 that failed) in one line saying what to try and exit status 1; never a traceback
 (set ``SEGEN_TRACEBACK=1`` to see one).
+
+Start-up: this module imports only the standard library and light segen modules;
+numpy, scipy, numba, xarray and matplotlib are imported inside the command that needs
+them, so that ``segen --help`` answers at once.
 """
 
 from __future__ import annotations
@@ -27,9 +34,6 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any, NoReturn
 
-import numpy as np
-
-from . import __version__
 from .errors import InputError
 from .options import INITIAL_STATES, RunOptions, option_help
 from .parameters import REGULARISATIONS, Parameters, describe, paper_parameters
@@ -48,6 +52,21 @@ _PARAMETER_FLAGS = {
     "phi_mean": ("cell", "phi_mean"), "pressure": ("cell", "pressure"),
     "top": ("cell", "top"), "rheology": ("rheology", "regularisation"),
 }
+
+
+class _VersionAction(argparse.Action):
+    """``--version``, reading the version only when asked (importlib.metadata is slow)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: Any = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        from . import __version__
+
+        print(f"segen {__version__}")
+        parser.exit()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -101,7 +120,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 def _build_parser() -> _Parser:
     parser = _Parser(prog="segen", description="Energetics of particle-size segregation "
                      "in a sheared bidisperse granular layer.")
-    parser.add_argument("--version", action="version", version=f"segen {__version__}")
+    parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     run = sub.add_parser("run", help="integrate one shear-cell run to steady state")
     _add_model_options(run)
@@ -121,9 +140,18 @@ def _build_parser() -> _Parser:
     sweep.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     sweep.add_argument("--dask", help="Dask scheduler address, or 'local'")
     sub.add_parser("info", help="print the parameter table and the regularisation choices")
+    from .regime_cli import add_parser as add_map_parser
+
+    add_map_parser(sub)
+    from .dem import command as dem_command
+
+    dem_command.register(sub)
     from .budget_cli import add_parser as add_budget_parser
 
     add_budget_parser(sub)
+    from .dem import analysis_cli
+
+    analysis_cli.register(sub)
     return parser
 
 
@@ -195,6 +223,8 @@ def run_config(
 
 def _profile_file(spec: str) -> Any:
     """The cell values of phi in a .npy or text file (RunOptions checks their number)."""
+    import numpy as np
+
     path = Path(spec)
     if not path.exists():
         raise InputError(f"--initial {spec!r} is neither {', '.join(INITIAL_STATES)} nor a file")
@@ -206,8 +236,7 @@ def _profile_file(spec: str) -> Any:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .io import save, summary_of
-    from .simulation import simulate
+    from .simulation import run_summary, simulate
 
     config = _read_toml(args.config) if args.config else {}
     overrides = {k: getattr(args, k) for k in (*_PARAMETER_FLAGS, *RUN_KEYS)}
@@ -224,13 +253,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
             bar.set_postfix_str(f"th = {t:.3g}", refresh=False)
 
     try:
-        ds = simulate(prm, options, progress=progress)
+        if args.output:
+            from .io import save, summary_of
+
+            ds = simulate(prm, options, progress=progress)
+            save(ds, args.output)
+            s = summary_of(ds)
+        else:  # no file: skip the Dataset and xarray's import (start-up time)
+            s = run_summary(prm, options, progress=progress)
     finally:
         if bar is not None:
             bar.close()
-    if args.output:
-        save(ds, args.output)
-    s = summary_of(ds)
     if args.json:
         print(json.dumps(s))
     else:
@@ -324,10 +357,22 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return _cmd_run(args)
             if args.command == "info":
                 return _cmd_info(args)
+            if args.command == "map":
+                from .regime_cli import run as run_map
+
+                return run_map(args)
+            if args.command == "dem":
+                from .dem import command as dem_command
+
+                return dem_command.main(args)
             if args.command == "budget":
                 from .budget_cli import run as run_budget
 
                 return run_budget(args)
+            if args.command in ("coarse-grain", "dem-compare"):
+                from .dem import analysis_cli
+
+                return analysis_cli.main(args)
             return _cmd_study(args, paper=args.command == "paper")
         except InputError as e:
             print(f"segen: error: {e}", file=sys.stderr)

@@ -367,8 +367,8 @@ def validate(ds: xr.Dataset) -> FieldData:
         if d not in ("x", "y"):
             raise _fail("attribute periodic", f"{d!r} is not a horizontal direction (x, y)")
         c = coords[d]
-        if c is None:
-            continue  # averaged over (a profile of a periodic box): no boundary there
+        if c is None:  # averaged over: profiles of a periodic cell say "x y" (docs/budget.md)
+            continue
         dx = np.diff(c)
         if not np.allclose(dx, dx[0], rtol=1e-9, atol=0.0):
             raise _fail(d, "a periodic direction must be uniformly spaced")

@@ -18,12 +18,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
-from typing import Any, Self
-
-import numpy as np
-from numpy.typing import ArrayLike
+from typing import TYPE_CHECKING, Any, Self
 
 from .errors import InputError
+
+if TYPE_CHECKING:  # numpy is imported where it is used: `segen --help` needs none
+    import numpy as np
+    from numpy.typing import ArrayLike
 
 __all__ = ["RunOptions", "RunSummary", "METHODS", "INITIAL_STATES", "option_help"]
 
@@ -76,6 +77,8 @@ def option_help(name: str) -> str:
 
 def _check_number(cls: str, name: str, value: Any, meta: Mapping[str, Any]) -> None:
     """Type and range of one numeric option; the message names both."""
+    import numpy as np
+
     kind = meta["kind"]
     wrong = isinstance(value, bool) or not (
         isinstance(value, (int, np.integer)) if kind is int
@@ -173,6 +176,8 @@ class RunOptions:
     def _set_profile(self, value: Any) -> None:
         if callable(value):
             return
+        import numpy as np
+
         phi = np.asarray(value, dtype=float)
         if phi.shape != (self.n_cells,):
             raise InputError(f"RunOptions.initial has shape {phi.shape}, "
@@ -184,6 +189,8 @@ class RunOptions:
     @property
     def initial_profile(self) -> str | ArrayLike | Callable[[np.ndarray], ArrayLike]:
         """``initial`` as :meth:`segen.model.ShearCell.initial_state` takes it."""
+        import numpy as np
+
         return np.array(self.initial) if isinstance(self.initial, tuple) else self.initial
 
     @classmethod

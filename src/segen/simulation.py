@@ -30,10 +30,9 @@ import math
 import time
 import warnings
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import xarray as xr
 
 from . import __version__
 from .budgets import Budget
@@ -54,8 +53,11 @@ from .parameters import Parameters
 from .solver import Integration, SignChange, SteadyCriterion, integrate
 from .stepper import run_shear_cell
 
+if TYPE_CHECKING:  # xarray is imported where the Dataset is built (start-up time)
+    import xarray as xr
+
 __all__ = [
-    "simulate", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS",
+    "simulate", "run_summary", "ResolutionWarning", "equilibrium_time", "DEFAULT_CELLS",
     "check_run_options", "resolved_options",
 ]
 
@@ -151,6 +153,39 @@ def simulate(
         If the integrator fails (the message says when, why and what to try).
     """
     opts = RunOptions.from_mapping(overrides, base=options).resolved()
+    return _dataset(*_integrate(parameters, opts, progress))
+
+
+def run_summary(
+    parameters: Parameters,
+    options: RunOptions | None = None,
+    *,
+    progress: Callable[[float], None] | None = None,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """The summary of :func:`simulate` (what ``segen run`` prints), without the Dataset.
+
+    The same integration and the same :class:`~segen.options.RunSummary` as
+    ``summary_of(simulate(...))``; it skips building the ``xarray.Dataset`` (and
+    importing xarray), which is most of the start-up of a short ``segen run``.
+    Arguments as for :func:`simulate`.
+
+    Returns
+    -------
+    dict
+        :meth:`segen.options.RunSummary.to_dict`.
+    """
+    opts = RunOptions.from_mapping(overrides, base=options).resolved()
+    model, res, opts = _integrate(parameters, opts, progress)
+    _, phi = model.split(res.y)
+    M_end = float(degree_of_mixing(phi, parameters.cell.phi_mean, 1.0 / model.n_cells)[-1])
+    return _summary(model, res, _Energetics(model, res), opts, M_end).to_dict()
+
+
+def _integrate(
+    parameters: Parameters, opts: RunOptions, progress: Callable[[float], None] | None
+) -> tuple[ShearCell, Integration, RunOptions]:
+    """The integration of :func:`simulate`: the model, its result and the options."""
     assert opts.atol is not None  # resolved() fills it in
     model = ShearCell(parameters, opts.n_cells, opts.stress_regularisation)
     pe_cell = model.cell_peclet()
@@ -160,7 +195,7 @@ def simulate(
             f"concentration flux may overshoot [0, 1]; use at least "
             f"{math.ceil(pe_cell * model.n_cells / 2)} cells",
             ResolutionWarning,
-            stacklevel=2,
+            stacklevel=3,  # the caller of simulate or run_summary
         )
     y0 = model.initial_state(opts.initial_profile)
     ts = time_scales(parameters).nondimensional()
@@ -193,7 +228,7 @@ def simulate(
             steady=steady.new_test(), integrand=lambda t, y: rate_vector(model, y),
             sign_changes=[phase], max_wall_time=opts.max_wall_time, progress=progress,
         )
-    return _dataset(model, res, opts)
+    return model, res, opts
 
 
 def check_run_options(options: Mapping[str, Any]) -> None:
@@ -376,6 +411,8 @@ def _summary(model: ShearCell, res: Integration, en: _Energetics, options: RunOp
 
 def _dataset(model: ShearCell, res: Integration, options: RunOptions) -> xr.Dataset:
     """The run as a Dataset: fields, energetics, and the summary in the attributes."""
+    import xarray as xr
+
     en = _Energetics(model, res)
     fields_ = _field_variables(model, res)
     # Build all variables first and the Dataset once (assigning one by one is slow).
