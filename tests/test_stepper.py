@@ -3,12 +3,19 @@
 import numpy as np
 import pytest
 
+from segen.bdf import band_lu, band_solve_inplace
 from segen.energetics import rate_vector
 from segen.model import ShearCell
 from segen.parameters import paper_parameters
 from segen.simulation import simulate
 from segen.solver import SignChange, SteadyCriterion, integrate
-from segen.stepper import _LOB_NODES, _LOB_W, _cubic_weights, run_shear_cell
+from segen.stepper import (
+    _LOB_NODES,
+    _LOB_W,
+    _band_solve_33,
+    _cubic_weights,
+    run_shear_cell,
+)
 
 
 def _both(mu0, R, n_cells, rtol, t_max, steady_tol=1e-9):
@@ -25,6 +32,27 @@ def _both(mu0, R, n_cells, rtol, t_max, steady_tol=1e-9):
                      bandwidth=model.bandwidth, steady=crit.new_test(),
                      integrand=lambda t, y: rate_vector(model, y), sign_changes=[phase])
     return model, fast, slow
+
+
+@pytest.mark.parametrize("n", [3, 7, 8, 9, 10, 13, 64, 400])
+def test_register_band_solve_is_the_banded_solve_to_the_last_bit(n):
+    # The solve of the Newton iteration keeps the band in registers; it must perform the
+    # same operations as segen.bdf's solve, pivoting included, for any size.
+    rng = np.random.default_rng(n)
+    pivoted = 0
+    for scale in (0.1, 1.0, 10.0):
+        J = rng.normal(size=(7, n)) * scale
+        ab, piv = band_lu(J, 1.0, 3, 3)
+        pivoted += int(np.sum(piv != np.arange(n)))
+        b = rng.normal(size=n)
+        x_ref, x = b.copy(), b.copy()
+        band_solve_inplace(ab, piv, x_ref, 3, 3)
+        _band_solve_33(ab, piv, x)
+        np.testing.assert_array_equal(x, x_ref)
+        A = np.eye(n) - sum(np.diag(J[3 - k, max(k, 0):n + min(k, 0)], k) for k in range(-3, 4))
+        bound = 1e-9 * np.abs(b).max() * np.linalg.cond(A)
+        np.testing.assert_allclose(A @ x, b, rtol=0, atol=bound)
+    assert pivoted > 0  # the row interchanges were exercised
 
 
 def test_compiled_loop_takes_the_steps_of_banded_bdf():

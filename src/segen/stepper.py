@@ -105,6 +105,71 @@ def _rates(y, kargs, rargs):
 
 
 @njit(cache=True)
+def _band_solve_33(ab, piv, x):
+    """``band_solve_inplace(ab, piv, x, 3, 3)`` with the band held in registers.
+
+    The same operations on every entry of ``x`` in the same order as
+    :func:`segen.bdf.band_solve_inplace` (the result agrees to the last bit), but the
+    entries still being updated (4 in the forward, 7 in the backward substitution) are
+    kept in local variables instead of being stored and reloaded at every column: the
+    loop-carried dependence then runs through registers, not through memory, which
+    halves the cost of the solve (the Newton iteration's second-largest cost after the
+    right-hand side).
+    """
+    n = x.size
+    if n < 8:
+        band_solve_inplace(ab, piv, x, 3, 3)
+        return
+    off = 6
+    last = ab.shape[1] - 1
+    # L y = P b: w0 .. w3 hold x[j] .. x[j + 3], the entries column j still updates
+    w0, w1, w2, w3 = x[0], x[1], x[2], x[3]
+    for j in range(n - 3):
+        p = piv[j] - j
+        if p == 1:
+            w0, w1 = w1, w0
+        elif p == 2:
+            w0, w2 = w2, w0
+        elif p == 3:
+            w0, w3 = w3, w0
+        x[j] = w0
+        xj = w0
+        w0 = w1 - ab[j, off + 1] * xj
+        w1 = w2 - ab[j, off + 2] * xj
+        w2 = w3 - ab[j, off + 3] * xj
+        w3 = x[j + 4] if j + 4 < n else 0.0
+    x[n - 3], x[n - 2], x[n - 1] = w0, w1, w2  # the last columns as in segen.bdf
+    for j in range(n - 3, n):
+        p = piv[j]
+        if p != j:
+            tmp = x[j]
+            x[j] = x[p]
+            x[p] = tmp
+        xj = x[j]
+        for i in range(1, n - j):
+            x[j + i] -= ab[j, off + i] * xj
+    # U x = y: v0 .. v6 hold x[j], x[j - 1], ..., x[j - 6]
+    v0, v1, v2, v3 = x[n - 1], x[n - 2], x[n - 3], x[n - 4]
+    v4, v5, v6 = x[n - 5], x[n - 6], x[n - 7]
+    for j in range(n - 1, 5, -1):
+        xj = v0 * ab[j, last]
+        x[j] = xj
+        v0 = v1 - ab[j, off - 1] * xj
+        v1 = v2 - ab[j, off - 2] * xj
+        v2 = v3 - ab[j, off - 3] * xj
+        v3 = v4 - ab[j, off - 4] * xj
+        v4 = v5 - ab[j, off - 5] * xj
+        v5 = v6 - ab[j, off - 6] * xj
+        v6 = x[j - 7] if j >= 7 else 0.0
+    x[5], x[4], x[3], x[2], x[1], x[0] = v0, v1, v2, v3, v4, v5
+    for j in range(5, -1, -1):
+        xj = x[j] * ab[j, last]
+        x[j] = xj
+        for i in range(0, j):
+            x[i] -= ab[j, off + i - j] * xj
+
+
+@njit(cache=True)
 def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
     """Newton iterations of one BDF step (``BandedBDF._newton``, compiled).
 
@@ -131,7 +196,7 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
             dy[i] = c * v - psi[i] - d[i]
         if not finite:
             break
-        band_solve_inplace(ab, piv, dy, 3, 3)
+        _band_solve_33(ab, piv, dy)
         s = 0.0
         for i in range(n):
             v = dy[i] * inv_scale[i]
