@@ -157,9 +157,19 @@ def _rate_kernel(y, k_in, Fr2, Pi, p0):
 
     The fluxes ``J`` are positive upward (:class:`segen.model.FaceQuantities`).
     """
-    k_in = as_kernel_inputs(k_in)
     M = y.size // 2 + 1
-    tau, du, seg, dif = np.empty(M), np.empty(M), np.empty(M), np.empty(M)
+    return _rate_kernel_into(y, k_in, Fr2, Pi, p0, np.empty(M), np.empty(M), np.empty(M),
+                             np.empty(M))
+
+
+@njit(cache=True)
+def _rate_kernel_into(y, k_in, Fr2, Pi, p0, tau, du, seg, dif):
+    """:func:`_rate_kernel` with the face arrays (N + 1 each) given as work space.
+
+    The compiled run loop (:mod:`segen.stepper`) evaluates the terms three times a
+    step and passes the same arrays every time instead of allocating them anew.
+    """
+    k_in = as_kernel_inputs(k_in)
     _stress_flux_kernel(y, k_in, tau, du, seg, dif)
     u0 = k_in.u0
     N = y.size // 2

@@ -563,16 +563,26 @@ def _stress_flux_kernel(y, k_in, tau, du, seg, dif):
 @njit(cache=True)
 def _rhs_kernel(y, k_in):
     """The right-hand side: the divergence of the face stress and flux."""
+    N = y.size // 2
+    dy = np.empty(2 * N)
+    _rhs_into(y, k_in, np.empty(N + 1), np.empty(N + 1), np.empty(N + 1), np.empty(N + 1), dy)
+    return dy
+
+
+@njit(cache=True)
+def _rhs_into(y, k_in, tau, du, seg, dif, dy):
+    """:func:`_rhs_kernel` into ``dy``, with the face arrays (N + 1 each) as work space.
+
+    The compiled run loop (:mod:`segen.stepper`) calls this at every Newton iteration
+    with the same arrays instead of allocating five new ones.
+    """
     k_in = as_kernel_inputs(k_in)
     N = y.size // 2
-    tau, du, seg, dif = np.empty(N + 1), np.empty(N + 1), np.empty(N + 1), np.empty(N + 1)
     _stress_flux_kernel(y, k_in, tau, du, seg, dif)
     a_u, a_phi, dz = k_in.a_u, k_in.a_phi, k_in.dz
-    dy = np.empty(2 * N)
     for j in range(N):
         dy[2 * j] = a_u * (tau[j + 1] - tau[j]) / dz
         dy[2 * j + 1] = -a_phi * ((seg[j + 1] + dif[j + 1]) - (seg[j] + dif[j])) / dz
-    return dy
 
 
 @njit(cache=True)

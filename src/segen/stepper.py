@@ -57,8 +57,8 @@ from .bdf import (
     band_solve_inplace,
     change_D,
 )
-from .energetics import _rate_kernel
-from .model import ShearCell, _jacobian_kernel, _rhs_kernel
+from .energetics import _rate_kernel, _rate_kernel_into
+from .model import ShearCell, _jacobian_kernel, _rhs_into, _rhs_kernel
 from .numbers import froude, stress_number
 from .solver import Integration, SignChange, SolverError, SteadyCriterion
 
@@ -99,6 +99,20 @@ def _rates(y, kargs, rargs):
     for i in range(len(r)):
         out[i] = r[i]
     return out
+
+
+@njit(cache=True)
+def _f_into(y, kargs, w, out):
+    """:func:`_f` into ``out``; ``w`` (4 x (N + 1)) is work space for the face arrays."""
+    _rhs_into(y, kargs, w[0], w[1], w[2], w[3], out)
+
+
+@njit(cache=True)
+def _rates_into(y, kargs, rargs, w, out):
+    """:func:`_rates` into ``out``, with ``w`` as in :func:`_f_into`."""
+    r = _rate_kernel_into(y, kargs, rargs[0], rargs[1], rargs[2], w[0], w[1], w[2], w[3])
+    for i in range(len(r)):
+        out[i] = r[i]
 
 
 # --- steps ----------------------------------------------------------------------------
@@ -170,22 +184,24 @@ def _band_solve_33(ab, piv, x):
 
 
 @njit(cache=True)
-def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
+def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d, w):
     """Newton iterations of one BDF step (``BandedBDF._newton``, compiled).
 
-    The iterate and the accumulated correction are written into ``y`` and ``d``.
+    The iterate and the accumulated correction are written into ``y`` and ``d``;
+    ``w`` is work space for the right-hand side (:func:`_f_into`).
     """
     n = y_predict.size
     y[:] = y_predict
     d[:] = 0.0
     dy = np.empty(n)
+    f = np.empty(n)
     inv_scale = 1.0 / scale
     dy_norm_old = -1.0
     converged = False
     k = 0
     tol = fs[_NTOL]
     for k in range(NEWTON_MAXITER):
-        f = _f(y, kargs)
+        _f_into(y, kargs, w, f)
         st[_NFEV] += 1
         finite = True
         for i in range(n):
@@ -217,12 +233,12 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
 
 
 @njit(cache=True)
-def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
+def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
     """One accepted step of ``BandedBDF.step`` (compiled). Returns False on failure.
 
     ``D`` (difference array), ``J`` (banded Jacobian), ``LU``/``piv`` (factors of
     ``I - c J``), ``y`` (state) and the float/int state ``fs``/``st`` are updated in
-    place; ``kargs`` are the model's kernel arguments.
+    place; ``kargs`` are the model's kernel arguments, ``w`` work space (:func:`_f_into`).
     """
     t = fs[_T]
     min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -258,7 +274,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
                 st[_NLU] += 1
                 st[_LU_OK] = 1
             converged, n_iter = _newton(t_new, y_predict, c, psi, scale, LU, piv, fs, st,
-                                        kargs, y_new, d)
+                                        kargs, y_new, d, w)
             if not converged:
                 if current_jac:
                     break
@@ -317,7 +333,7 @@ def _dense_at(D, fs, st, t):
 
 
 @njit(cache=True)
-def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs):
+def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w):
     """Budget terms at the four Lobatto nodes of the last step, and their integrals.
 
     ``nodes[0]`` holds the previous step end on entry; on exit ``nodes`` holds the
@@ -328,8 +344,8 @@ def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs):
     Q = _LOB_NODES.size
     for q in range(1, Q - 1):
         yq = _dense_at(D, fs, st, t_old + h * _LOB_NODES[q])
-        nodes[q] = _rates(yq, kargs, rargs)
-    nodes[Q - 1] = _rates(y, kargs, rargs)
+        _rates_into(yq, kargs, rargs, w, nodes[q])
+    _rates_into(y, kargs, rargs, w, nodes[Q - 1])
     for i in range(acc.size):
         s = sa = 0.0
         for q in range(Q):
@@ -468,12 +484,13 @@ def _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out, y_o
     Returns ``(code, k_out)`` with the codes :data:`OUTPUT`, :data:`STEADY`,
     :data:`FINISHED`, :data:`FAILED`, :data:`CROSSING`.
     """
+    w = np.empty((4, y.size // 2 + 1))  # work space of the kernels, reused every step
     while True:
         y_old[:] = y
-        if not _bdf_step(D, J, LU, piv, y, fs, st, kargs):
+        if not _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
             return FAILED, k_out
         nodes[0] = nodes[_LOB_NODES.size - 1]
-        _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs)
+        _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w)
         k_before = k_out
         k_out = _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
                          abs_out, rate_out, kargs, rargs)
