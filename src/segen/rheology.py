@@ -19,13 +19,12 @@ Trewhela, Gray & Ancey (2024) for the bidisperse friction average.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, vectorize
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import brentq
 
 from .errors import InputError
 from .parameters import Rheology
@@ -238,6 +237,8 @@ def critical_inertial_number(mu1: float, mu2: float, I0: float) -> float:
     if c[k] >= 0.0:
         raise InputError("Jop's mu(I) with these constants is ill-posed for every I")
     lo = int(np.nonzero(c[:k] > 0.0)[0][-1])
+    from scipy.optimize import brentq  # here, not at the top: it costs start-up time
+
     return float(
         brentq(lambda x: float(ill_posedness_jop2006(x, mu1, mu2, I0)), grid[lo], grid[lo + 1],
                xtol=1e-16, rtol=4 * np.finfo(float).eps)
@@ -288,6 +289,8 @@ def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
             mu = float(friction_high(x, r))
             return float(friction_high_derivative(x, r)) - low_branch_slope(mu, x, r.alpha)
 
+        from scipy.optimize import brentq
+
         I1 = float(brentq(slope_gap, 1e-9, 10.0, xtol=1e-16, rtol=4 * np.finfo(float).eps))
     else:  # pragma: no cover - Rheology validates the choice
         raise InputError(f"unknown regularisation {choice!r}")
@@ -317,8 +320,15 @@ def friction_derivative_scalar(I: float, I1: float, A: float, alpha: float, mu1:
 
 
 _SIG = ["float64(float64, float64, float64, float64, float64, float64, float64, float64)"]
-_friction_ufunc = vectorize(_SIG, cache=True)(friction_scalar.py_func)
-_friction_derivative_ufunc = vectorize(_SIG, cache=True)(friction_derivative_scalar.py_func)
+
+
+@cache
+def _ufunc(name: str) -> Any:
+    """The compiled ufunc of a scalar law, built on first use: ``vectorize`` with a
+    signature compiles (or loads from the cache) at once, and doing that at import would
+    make every ``import segen.rheology`` pay for it."""
+    scalar = {"friction": friction_scalar, "derivative": friction_derivative_scalar}[name]
+    return vectorize(_SIG, cache=True)(scalar.py_func)
 
 
 def friction_constants(rheology: Rheology) -> tuple[float, ...]:
@@ -348,8 +358,10 @@ def friction(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     ----------
     Barker & Gray (2017), J. Fluid Mech. 828, 5, their eq. (6.3).
     """
-    return np.asarray(_friction_ufunc(np.asarray(inertial, dtype=np.float64),
-                                      *friction_constants(rheology)))
+    x = np.asarray(inertial, dtype=np.float64)
+    if x.ndim == 0:  # the compiled scalar law: building the ufunc costs ~0.1 s at start-up
+        return np.asarray(friction_scalar(float(x), *friction_constants(rheology)))
+    return np.asarray(_ufunc("friction")(x, *friction_constants(rheology)))
 
 
 def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
@@ -359,8 +371,10 @@ def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     :func:`friction_high_derivative`. At ``I = I1`` the low-branch (left) slope is
     returned, consistent with the branch that contains I1.
     """
-    return np.asarray(_friction_derivative_ufunc(np.asarray(inertial, dtype=np.float64),
-                                                 *friction_constants(rheology)))
+    x = np.asarray(inertial, dtype=np.float64)
+    if x.ndim == 0:  # as in friction
+        return np.asarray(friction_derivative_scalar(float(x), *friction_constants(rheology)))
+    return np.asarray(_ufunc("derivative")(x, *friction_constants(rheology)))
 
 
 def inverse_friction(mu: ArrayLike, rheology: Rheology) -> FloatArray:
