@@ -180,15 +180,35 @@ def _newton_increment(ab: FloatArray, piv: NDArray[np.int64], c: float, f: Float
 def _predict(D: FloatArray, order: int, gamma: FloatArray, alpha: FloatArray, atol: float,
              rtol: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     n = D.shape[1]
-    y = np.zeros(n)
-    psi = np.zeros(n)
-    for k in range(order + 1):
-        y += D[k]
-    for k in range(1, order + 1):
-        psi += gamma[k] * D[k]
-    psi /= alpha[order]
-    scale = atol + rtol * np.abs(y)
+    y, psi, scale = np.empty(n), np.empty(n), np.empty(n)
+    _predict_into(D, order, gamma, alpha, atol, rtol, y, psi, scale)
     return y, psi, scale
+
+
+@njit(cache=True)
+def _predict_into(D: FloatArray, order: int, gamma: FloatArray, alpha: FloatArray,
+                  atol: float, rtol: float, y: FloatArray, psi: FloatArray,
+                  scale: FloatArray) -> None:
+    """:func:`_predict` into given arrays (the compiled run loop reuses them every step).
+
+    Element by element the same operations in the same order as the array expressions
+    it replaced, so the predictions agree to the last bit.
+    """
+    n = D.shape[1]
+    for i in range(n):
+        y[i] = 0.0
+        psi[i] = 0.0
+    for k in range(order + 1):
+        for i in range(n):
+            y[i] += D[k, i]
+    for k in range(1, order + 1):
+        g = gamma[k]
+        for i in range(n):
+            psi[i] += g * D[k, i]
+    a = alpha[order]
+    for i in range(n):
+        psi[i] /= a
+        scale[i] = atol + rtol * np.abs(y[i])
 
 
 @njit(cache=True)
@@ -251,12 +271,23 @@ def _order_norms(D: FloatArray, order: int, error_const: FloatArray,
 
 @njit(cache=True)
 def _dense(D: FloatArray, t_now: float, h: float, order: int, t: float) -> FloatArray:
-    y = D[0].copy()
+    y = np.empty(D.shape[1])
+    _dense_into(D, t_now, h, order, t, y)
+    return y
+
+
+@njit(cache=True)
+def _dense_into(D: FloatArray, t_now: float, h: float, order: int, t: float,
+                y: FloatArray) -> None:
+    """:func:`_dense` into ``y`` (same operations, element by element, no temporaries)."""
+    n = D.shape[1]
+    for i in range(n):
+        y[i] = D[0, i]
     prod = 1.0
     for k in range(order):
         prod *= (t - (t_now - h * k)) / (h * (1 + k))
-        y += prod * D[k + 1]
-    return y
+        for i in range(n):
+            y[i] += prod * D[k + 1, i]
 
 
 class _Dense:

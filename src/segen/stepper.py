@@ -48,9 +48,9 @@ from .bdf import (
     NEWTON_MAXITER,
     BandedBDF,
     _dense,
+    _dense_into,
     _order_norms,
-    _predict,
-    _rms,
+    _predict_into,
     _update_D,
     band_lu,
     band_solve_inplace,
@@ -184,18 +184,19 @@ def _band_solve_33(ab, piv, x):
 
 
 @njit(cache=True)
-def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d, w):
+def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d, w, dy, f,
+            inv_scale):
     """Newton iterations of one BDF step (``BandedBDF._newton``, compiled).
 
     The iterate and the accumulated correction are written into ``y`` and ``d``;
-    ``w`` is work space for the right-hand side (:func:`_f_into`).
+    ``w`` is work space for the right-hand side (:func:`_f_into`), ``dy``, ``f`` and
+    ``inv_scale`` for the iteration (given, so that no step allocates).
     """
     n = y_predict.size
     y[:] = y_predict
     d[:] = 0.0
-    dy = np.empty(n)
-    f = np.empty(n)
-    inv_scale = 1.0 / scale
+    for i in range(n):
+        inv_scale[i] = 1.0 / scale[i]
     dy_norm_old = -1.0
     converged = False
     k = 0
@@ -233,12 +234,13 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d, w):
 
 
 @njit(cache=True)
-def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
+def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w, v):
     """One accepted step of ``BandedBDF.step`` (compiled). Returns False on failure.
 
     ``D`` (difference array), ``J`` (banded Jacobian), ``LU``/``piv`` (factors of
     ``I - c J``), ``y`` (state) and the float/int state ``fs``/``st`` are updated in
-    place; ``kargs`` are the model's kernel arguments, ``w`` work space (:func:`_f_into`).
+    place; ``kargs`` are the model's kernel arguments, ``w`` work space (:func:`_f_into`)
+    and ``v`` (at least 8 x n) work space of the step.
     """
     t = fs[_T]
     min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -250,8 +252,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
         st[_NEQ] = 0
     current_jac = False
     rtol, atol, t_bound = fs[_RTOL], fs[_ATOL], fs[_T_BOUND]
-    y_new = np.empty(y.size)
-    d = np.empty(y.size)
+    y_new, d, y_predict, psi, scale = v[0], v[1], v[2], v[3], v[4]
     while True:
         if h_abs < min_step:
             return False
@@ -262,7 +263,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
             st[_NEQ] = 0
             st[_LU_OK] = 0
         h_abs = t_new - t
-        y_predict, psi, scale = _predict(D, order, _GAMMA, _ALPHA, atol, rtol)
+        _predict_into(D, order, _GAMMA, _ALPHA, atol, rtol, y_predict, psi, scale)
         c = h_abs / _ALPHA[order]
         converged = False
         n_iter = 0
@@ -274,7 +275,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
                 st[_NLU] += 1
                 st[_LU_OK] = 1
             converged, n_iter = _newton(t_new, y_predict, c, psi, scale, LU, piv, fs, st,
-                                        kargs, y_new, d, w)
+                                        kargs, y_new, d, w, v[5], v[6], v[7])
             if not converged:
                 if current_jac:
                     break
@@ -289,8 +290,13 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
             st[_LU_OK] = 0
             continue
         safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
-        scale = atol + rtol * np.abs(y_new)
-        error_norm = _rms(_ERROR_CONST[order] * d, scale)
+        ec = _ERROR_CONST[order]
+        s = 0.0
+        for i in range(y.size):  # _rms(ec * d, scale) without the temporary
+            scale[i] = atol + rtol * np.abs(y_new[i])
+            e = ec * d[i] / scale[i]
+            s += e * e
+        error_norm = np.sqrt(s / y.size)
         if error_norm > 1:
             factor = max(MIN_FACTOR, safety * error_norm ** (-1.0 / (order + 1)))
             h_abs *= factor
@@ -333,17 +339,18 @@ def _dense_at(D, fs, st, t):
 
 
 @njit(cache=True)
-def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w):
+def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w, yq):
     """Budget terms at the four Lobatto nodes of the last step, and their integrals.
 
     ``nodes[0]`` holds the previous step end on entry; on exit ``nodes`` holds the
-    values at the four nodes and ``acc``/``acc_abs`` the integrals up to the step end.
+    values at the four nodes and ``acc``/``acc_abs`` the integrals up to the step end;
+    ``w`` and ``yq`` are work space.
     """
     t_old, t_new = fs[_T_OLD], fs[_T]
     h = t_new - t_old
     Q = _LOB_NODES.size
     for q in range(1, Q - 1):
-        yq = _dense_at(D, fs, st, t_old + h * _LOB_NODES[q])
+        _dense_into(D, fs[_T], fs[_H], st[_ORDER], t_old + h * _LOB_NODES[q], yq)
         _rates_into(yq, kargs, rargs, w, nodes[q])
     _rates_into(y, kargs, rargs, w, nodes[Q - 1])
     for i in range(acc.size):
@@ -485,12 +492,13 @@ def _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out, y_o
     :data:`FINISHED`, :data:`FAILED`, :data:`CROSSING`.
     """
     w = np.empty((4, y.size // 2 + 1))  # work space of the kernels, reused every step
+    v = np.empty((9, y.size))  # work space of the steps and the quadrature
     while True:
         y_old[:] = y
-        if not _bdf_step(D, J, LU, piv, y, fs, st, kargs, w):
+        if not _bdf_step(D, J, LU, piv, y, fs, st, kargs, w, v):
             return FAILED, k_out
         nodes[0] = nodes[_LOB_NODES.size - 1]
-        _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w)
+        _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w, v[8])
         k_before = k_out
         k_out = _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
                          abs_out, rate_out, kargs, rargs)
