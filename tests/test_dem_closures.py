@@ -20,6 +20,7 @@ from segen.dem.closures import (
     fit_friction,
     fit_segregation,
     measure_closures,
+    regressor_correlation,
 )
 
 RHO, G, PHI_B = 2500.0, 9.81, 0.58
@@ -85,11 +86,20 @@ def test_noise_free_fields_give_back_the_constants():
     cB, cE = fit_segregation(ds, TRUE["cA"])
     assert cB.value == pytest.approx(TRUE["cB"], rel=0.01)
     assert cE.value == pytest.approx(TRUE["cE"], rel=0.02)
+    # with cE held at its true value the one-regressor fit gives cB back
+    cB1, cE1 = fit_segregation(ds, TRUE["cA"], cE=TRUE["cE"])
+    assert cB1.value == pytest.approx(TRUE["cB"], rel=0.01)
+    assert (cE1.value, cE1.n) == (TRUE["cE"], 0)
+    # held at a wrong value, the fit moves cB the other way (it is not ignored)
+    cB2, _ = fit_segregation(ds, TRUE["cA"], cE=2 * TRUE["cE"])
+    assert cB2.value < 0.9 * TRUE["cB"]
+    assert 0 < abs(regressor_correlation(ds)) < 1
 
 
 def test_noisy_fields_bracket_the_true_constants():
     ds = synthetic_fields(noise=0.05, seed=4)
     m = measure_closures(ds)
+    assert not m.cE_fixed  # the joint fit is resolved on these fields and kept
     for name in ("mu1", "mu2", "cB", "cE"):
         e = getattr(m, name)
         assert e.low < TRUE[name] < e.high, f"{name}: {e.text()}"

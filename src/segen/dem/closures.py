@@ -18,7 +18,13 @@ From the fields of :func:`segen.dem.coarse.coarse_grain` (profiles along z over 
   (Trewhela et al. 2021, paper eq. ``fsl``). With ``D`` from the measured ``cA``,
   ``-(q_s + D dphi/dz) = c1 X (R - 1) + c2 X (R - 1)^2 (1 - phi)``,
   ``X = rho g |gammadot| dbar^2 phi (1 - phi) / p``, is linear in ``c1 = cB`` and
-  ``c2 = cB cE``; least squares over all nodes and times.
+  ``c2 = cB cE``; least squares over all nodes and times. The two regressors differ
+  only by the factor ``(R - 1)(1 - phi)``, so over a DEM layer (phi between about 0.2
+  and 0.8) they are correlated to 0.93-0.94 and the pair is poorly determined: in the
+  steady I = 0.3 runs the joint fit gave cE = -0.6 and -6 with cB's interval spanning
+  zero. :func:`measure_closures` therefore keeps the joint fit only when both
+  intervals exclude zero, and otherwise fixes ``cE`` at the paper's value and fits
+  ``cB`` alone (one well-conditioned regressor, ``X S(phi)``).
 
 **Confidence intervals** (95 %) are batch means: the estimate is repeated on
 ``n_blocks`` consecutive blocks of time windows (or, for ``cA``, on the height bins),
@@ -53,6 +59,7 @@ __all__ = [
     "fit_friction",
     "fit_diffusivity",
     "fit_segregation",
+    "regressor_correlation",
     "measure_closures",
 ]
 
@@ -101,6 +108,10 @@ class Estimate:
         return cls(float(v.mean()), float(v.mean() - half), float(v.mean() + half), int(v.size),
                    paper)
 
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-ready)."""
+        return asdict(self)
+
     @property
     def half_width(self) -> float:
         """Half the interval's width."""
@@ -129,6 +140,10 @@ class MeasuredClosures:
     I_range: tuple[float, float]
     rms_paper_mu: float
     rms_fit_mu: float
+    #: True when the joint (cB, cE) fit was not resolved and cE is the paper's value
+    cE_fixed: bool = False
+    #: the joint two-constant fit (cB, cE and the correlation of their regressors)
+    joint_fit: dict[str, Any] = field(default_factory=dict)
     points: dict[str, list[float]] = field(repr=False, default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
@@ -312,7 +327,7 @@ def fit_diffusivity(
 # --- segregation ---------------------------------------------------------------------
 def fit_segregation(
     ds: xr.Dataset, cA: float, *, start: float = 0.0, n_blocks: int = 5,
-    wall_margin: float | None = None, min_mixing: float = 0.05,
+    wall_margin: float | None = None, min_mixing: float = 0.05, cE: float | None = None,
 ) -> tuple[Estimate, Estimate]:
     """``cB`` and ``cE`` from the species flux (see the module notes).
 
@@ -329,11 +344,15 @@ def fit_segregation(
         Consecutive blocks of windows for the confidence interval.
     min_mixing : float
         Points with ``phi (1 - phi)`` below this are left out [1].
+    cE : float, optional
+        Fix ``cE`` at this value and fit ``cB`` alone (regressor ``X S(phi)``) [1];
+        by default both are fitted.
 
     Returns
     -------
     (Estimate, Estimate)
-        ``cB`` and ``cE`` (``cE = c2 / c1`` per block).
+        ``cB`` and ``cE`` (``cE = c2 / c1`` per block; with ``cE`` given, an estimate
+        with ``n = 0`` and a zero-width interval at that value).
     """
     if "p" not in ds:
         raise InputError("the fields have no pressure (the dump had no c_stress columns)")
@@ -349,7 +368,7 @@ def fit_segregation(
     X = rho * g * gd * st["dbar"] ** 2 * phi * (1 - phi) / p
     Y = -(q + cA * gd * st["dbar"] ** 2 * st["dphi_dz"])
     good = inside & (phi * (1 - phi) >= min_mixing) & np.isfinite(X) & np.isfinite(Y) & (p > 0)
-    cB, cE = [], []
+    cBs, cEs = [], []
     for b in _blocks(idx.size, n_blocks):
         rows = idx[b]
         m = good[rows]
@@ -358,11 +377,40 @@ def fit_segregation(
         y = Y[rows][m]
         if y.size < 3:
             continue
+        if cE is not None:
+            # one regressor, X S(phi) with the given cE: cB = <x y> / <x x>
+            xs = x1 + cE * x2
+            cBs.append(float(xs @ y / (xs @ xs)))
+            continue
         coef, *_ = np.linalg.lstsq(np.stack([x1, x2], axis=1), y, rcond=None)
-        cB.append(float(coef[0]))
-        cE.append(float(coef[1] / coef[0]) if coef[0] != 0 else math.nan)
-    return (Estimate.from_blocks(cB, PAPER_CLOSURES["cB"]),
-            Estimate.from_blocks(cE, PAPER_CLOSURES["cE"]))
+        cBs.append(float(coef[0]))
+        cEs.append(float(coef[1] / coef[0]) if coef[0] != 0 else math.nan)
+    est_cB = Estimate.from_blocks(cBs, PAPER_CLOSURES["cB"])
+    if cE is not None:
+        return est_cB, Estimate(float(cE), float(cE), float(cE), 0, PAPER_CLOSURES["cE"])
+    return est_cB, Estimate.from_blocks(cEs, PAPER_CLOSURES["cE"])
+
+
+def regressor_correlation(ds: xr.Dataset, *, wall_margin: float | None = None,
+                          min_mixing: float = 0.05) -> float:
+    """Correlation of the two regressors of the joint ``cB``, ``cE`` fit [1].
+
+    ``X (R - 1)`` and ``X (R - 1)^2 (1 - phi)`` over the nodes :func:`fit_segregation`
+    uses; near 1 means the data cannot tell ``cB`` from ``cB cE``.
+    """
+    rho, g = _attr(ds, "grain_density"), _attr(ds, "gravity")
+    R = _attr(ds, "size_ratio")
+    st = local_state(ds)
+    phi = ds.phi_s.values
+    p = ds.p.values
+    X = rho * g * np.abs(st["gammadot"]) * st["dbar"] ** 2 * phi * (1 - phi) / p
+    good = (_interior(ds, wall_margin) & (phi * (1 - phi) >= min_mixing)
+            & np.isfinite(X) & (p > 0))
+    x1 = (X * (R - 1))[good]
+    x2 = (X * (R - 1) ** 2 * (1 - phi))[good]
+    if x1.size < 3:
+        return math.nan
+    return float(np.corrcoef(x1, x2)[0, 1])
 
 
 def measure_closures(
@@ -395,6 +443,15 @@ def measure_closures(
     if progress:
         progress("diffusivity")
     cB, cE = fit_segregation(ds, cA.value, n_blocks=n_blocks, wall_margin=wall_margin)
+    joint: dict[str, Any] = {"cB": cB.as_dict(), "cE": cE.as_dict(),
+                             "regressor_correlation": regressor_correlation(
+                                 ds, wall_margin=wall_margin)}
+    resolved = cB.low > 0 and (cE.low > 0 or cE.high < 0)
+    if not resolved:
+        # the pair is not determined by the data (module notes): cE at the paper's
+        # value, cB fitted alone
+        cB, cE = fit_segregation(ds, cA.value, n_blocks=n_blocks, wall_margin=wall_margin,
+                                 cE=PAPER_CLOSURES["cE"])
     I0 = PAPER_FRICTION["I0"]
     I, mu = pts["I"], pts["mu"]
     paper_mu = friction(I, Rheology()) if I.size else np.empty(0)
@@ -404,7 +461,8 @@ def measure_closures(
         return float(np.sqrt(np.mean(a**2))) if a.size else math.nan
 
     return MeasuredClosures(
-        mu1=mu1, mu2=mu2, I0=I0, cA=cA, cB=cB, cE=cE,
+        mu1=mu1, mu2=mu2, I0=I0, cA=cA, cB=cB, cE=cE, cE_fixed=not resolved,
+        joint_fit=joint,
         I_range=(float(I.min()) if I.size else math.nan, float(I.max()) if I.size else math.nan),
         rms_paper_mu=rms(mu - paper_mu), rms_fit_mu=rms(mu - fit_mu),
         points={"I": list(map(float, I)), "mu": list(map(float, mu)),

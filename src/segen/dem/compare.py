@@ -700,7 +700,7 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
     files["separation"] = "figures/separation.png"
 
     # energetics
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    fig, ax = plt.subplots(1, 2, figsize=(10, 5))
     ax[0].plot(dem.strain, dem.E_gp, "k.", ms=3, label="DEM")
     for s in series[1:]:
         keep = s.strain <= smax * 1.5
@@ -729,7 +729,8 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
                        label=f"segen, {s.label}")
     ax[1].set(xlabel="strain t u0/h", ylabel="rate / (rho Phi g h u0)",
               title="GPE conversion by segregation and diffusion")
-    ax[1].legend(fontsize=7)
+    # below the axes: the snapshot scatter fills the whole panel
+    ax[1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     fig.tight_layout()
     fig.savefig(figdir / "energetics.png", dpi=120)
     plt.close(fig)
@@ -747,6 +748,14 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
             ax.plot(Ig, measured.mu1.value + (measured.mu2.value - measured.mu1.value) * Ig
                     / (Ig + measured.I0), "C3", label="fit, I0 fixed")
         ax.set_xscale("log")
+        # plain decimal labels at a few values (the default minor labels overlap)
+        from matplotlib.ticker import FixedLocator, NullFormatter, StrMethodFormatter
+
+        ticks = [v for v in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+                 if Ig[0] <= v <= Ig[-1]]
+        ax.xaxis.set_major_locator(FixedLocator(ticks))
+        ax.xaxis.set_major_formatter(StrMethodFormatter("{x:g}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set(xlabel="I", ylabel="mu = T_xz / p", title="rheology")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -754,6 +763,21 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
     plt.close(fig)
     files["rheology"] = "figures/rheology.png"
     return files
+
+
+def _joint_text(m: MeasuredClosures) -> str:
+    j = m.joint_fit
+    jb, je = j.get("cB", {}), j.get("cE", {})
+
+    def iv(d: Mapping[str, Any]) -> str:
+        return (f"{_fmt(d.get('value'))} [{_fmt(d.get('low'))}, {_fmt(d.get('high'))}]"
+                if d else "n/a")
+
+    return ("cB and cE fitted together give cB " + iv(jb) + " and cE " + iv(je)
+            + f": their two regressors are correlated to "
+            f"{_fmt(j.get('regressor_correlation'), '.3f')} over the layer, so the flux "
+            "cannot tell cB from cB cE. cE is therefore held at the paper's value and cB "
+            "fitted alone; the calibrated continuum run uses these.")
 
 
 def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
@@ -800,8 +824,11 @@ def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
         f"| mu2 | {_interval(m.mu2)} | {PAPER_FRICTION['mu2']} |",
         f"| cA | {_interval(m.cA)} | {PAPER_CLOSURES['cA']} |",
         f"| cB | {_interval(m.cB)} | {PAPER_CLOSURES['cB']} |",
-        f"| cE | {_interval(m.cE)} | {PAPER_CLOSURES['cE']} |",
+        (f"| cE | {m.cE.value:.5g} (fixed: not resolved, see below) | "
+         f"{PAPER_CLOSURES['cE']} |" if m.cE_fixed
+         else f"| cE | {_interval(m.cE)} | {PAPER_CLOSURES['cE']} |"),
         "",
+        *([_joint_text(m), ""] if m.cE_fixed else []),
         f"Measured I spans {_fmt(m.I_range[0])} to {_fmt(m.I_range[1])}; the RMS difference "
         f"of the measured mu from the paper's mu(I) at the same I is "
         f"{_fmt(m.rms_paper_mu)} (from the fit: {_fmt(m.rms_fit_mu)}). The intervals do not "
