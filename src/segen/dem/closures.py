@@ -23,8 +23,9 @@ From the fields of :func:`segen.dem.coarse.coarse_grain` (profiles along z over 
   and 0.8) they are correlated to 0.93-0.94 and the pair is poorly determined: in the
   steady I = 0.3 runs the joint fit gave cE = -0.6 and -6 with cB's interval spanning
   zero. :func:`measure_closures` therefore keeps the joint fit only when both
-  intervals exclude zero, and otherwise fixes ``cE`` at the paper's value and fits
-  ``cB`` alone (one well-conditioned regressor, ``X S(phi)``).
+  intervals lie above zero (a negative ``cE`` is outside the closure's range), and
+  otherwise fixes ``cE`` at the paper's value and fits ``cB`` alone (one
+  well-conditioned regressor, ``X S(phi)``).
 
 **Confidence intervals** (95 %) are batch means: the estimate is repeated on
 ``n_blocks`` consecutive blocks of time windows (or, for ``cA``, on the height bins),
@@ -446,10 +447,10 @@ def measure_closures(
     joint: dict[str, Any] = {"cB": cB.as_dict(), "cE": cE.as_dict(),
                              "regressor_correlation": regressor_correlation(
                                  ds, wall_margin=wall_margin)}
-    resolved = cB.low > 0 and (cE.low > 0 or cE.high < 0)
+    resolved = cB.low > 0 and cE.low > 0
     if not resolved:
-        # the pair is not determined by the data (module notes): cE at the paper's
-        # value, cB fitted alone
+        # the pair is not determined by the data, or cE < 0, which the closure does not
+        # admit (module notes): cE at the paper's value, cB fitted alone
         cB, cE = fit_segregation(ds, cA.value, n_blocks=n_blocks, wall_margin=wall_margin,
                                  cE=PAPER_CLOSURES["cE"])
     I0 = PAPER_FRICTION["I0"]

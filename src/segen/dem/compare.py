@@ -776,8 +776,9 @@ def _joint_text(m: MeasuredClosures) -> str:
     return ("cB and cE fitted together give cB " + iv(jb) + " and cE " + iv(je)
             + f": their two regressors are correlated to "
             f"{_fmt(j.get('regressor_correlation'), '.3f')} over the layer, so the flux "
-            "cannot tell cB from cB cE. cE is therefore held at the paper's value and cB "
-            "fitted alone; the calibrated continuum run uses these.")
+            "hardly tells cB from cB cE, and a cE whose interval reaches zero or below is "
+            "not a usable closure (S(phi) needs cE >= 0). cE is therefore held at the "
+            "paper's value and cB fitted alone; the calibrated continuum run uses these.")
 
 
 def _report_text(r: dict[str, Any], cell: DemCell, m: MeasuredClosures,
