@@ -670,14 +670,16 @@ def _figures(out: Path, ds: xr.Dataset, dem: _Series, series: list[_Series],
 
     # phi(z, t) space-time, over the DEM's strain range
     smax = float(dem.strain[-1])
-    fig, axs = plt.subplots(1, len(series), figsize=(4 * len(series), 3.6), sharey=True)
+    fig, axs = plt.subplots(1, len(series), figsize=(3.4 * len(series) + 1, 3.6),
+                            sharey=True, layout="constrained")
     for ax_, s in zip(np.atleast_1d(axs), series, strict=True):
         keep = s.strain <= smax * 1.0001
         zz = s.z[in_layer] if s is dem else s.z
         ph = s.phi[keep][:, in_layer] if s is dem else s.phi[keep]
         m = ax_.pcolormesh(s.strain[keep], zz, ph.T, vmin=0, vmax=1, cmap="viridis",
                            shading="auto")
-        ax_.set(xlabel="strain t u0/h", title=s.label)
+        # the same window for all panels: the DEM record, the whole depth
+        ax_.set(xlabel="strain t u0/h", title=s.label, xlim=(0, smax), ylim=(0, 1))
     np.atleast_1d(axs)[0].set_ylabel("z / h")
     fig.colorbar(m, ax=axs, label="phi_s")
     fig.savefig(figdir / "phi_space_time.png", dpi=120)
