@@ -80,8 +80,13 @@ def test_changed_options_are_recomputed_and_failures_reported(tmp_path, monkeypa
     after = {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.nc")}
     done = [n for n in after if n.startswith("mu0=0.5")]
     assert done and after[done[0]] != stamps[done[0]]  # recomputed with the new rtol
-    with open(out / "summary.csv") as fh:
-        assert [r["mu0"] for r in csv.DictReader(fh)] == ["0.5"]
+    with open(out / "summary.csv") as fh:  # the failed run is listed, with why
+        rows = list(csv.DictReader(fh))
+    assert [r["mu0"] for r in rows] == ["0.5", "0.8"]
+    assert rows[0]["status"] != "failed" and rows[0]["error"] == ""
+    assert rows[1]["status"] == "failed" and "step size too small" in rows[1]["error"]
+    assert rows[1]["E_gp"] == ""
+    assert "mu0=0.8_size_ratio=2.5_N=24: SolverError" in (out / "report.md").read_text()
 
 
 def test_solver_error_survives_a_process_boundary():

@@ -98,11 +98,15 @@ def _build_parser() -> _Parser:
     paper.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     paper.add_argument("--dask", help="run on a Dask scheduler at this address ('local' "
                        "starts a local cluster)")
+    paper.add_argument("--max-wall-time", type=_float, help="stop the study cleanly after "
+                       "this many seconds (exit status 124; rerun to resume)")
     sweep = sub.add_parser("sweep", help="run a study described by a TOML file")
     sweep.add_argument("study", type=Path, help="study TOML file")
     sweep.add_argument("-o", "--output", type=Path, help="output folder (default: from file)")
     sweep.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     sweep.add_argument("--dask", help="Dask scheduler address, or 'local'")
+    sweep.add_argument("--max-wall-time", type=_float, help="stop the study cleanly after "
+                       "this many seconds (exit status 124; rerun to resume)")
     sub.add_parser("info", help="print the parameter table and the regularisation choices")
     return parser
 
@@ -258,13 +262,22 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
+    from .executor import StudyLocked, StudyStopped
     from .study import load_study, paper_study_path, run_study
 
     path = paper_study_path() if paper else args.study
     study = load_study(path)
     out = args.output or Path(study.output or "results")
     overrides = {"cells": getattr(args, "cells", None)}
-    result = run_study(study, out, jobs=args.jobs, dask=args.dask, **overrides)
+    try:
+        result = run_study(study, out, jobs=args.jobs, dask=args.dask,
+                           max_wall_time=args.max_wall_time, **overrides)
+    except StudyStopped as e:  # signal or wall-clock limit: 130 / 143 / 124, see docs/faults.md
+        print(f"segen: {e}", file=sys.stderr)
+        return e.exit_status
+    except StudyLocked as e:
+        print(f"segen: {e}", file=sys.stderr)
+        return 1
     print(f"{study.name}: {len(result.get('rows', []))} runs "
           f"(+{len(result.get('check_rows', []))} resolution checks) in "
           f"{result['elapsed_s']:.1f} s; report: {result['report']}")

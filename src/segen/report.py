@@ -271,8 +271,13 @@ def _paper_comparison(rows: list[dict[str, Any]], fits: dict[str, PowerLawFit],
 
 
 def write_report(study: Study, rows: list[dict[str, Any]], check_rows: list[dict[str, Any]],
-                 out: str | os.PathLike[str]) -> dict[str, Any]:
-    """Write ``report.md``, ``report.html``, ``fits.json`` and the figures into ``out``."""
+                 out: str | os.PathLike[str],
+                 failed: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Write ``report.md``, ``report.html``, ``fits.json`` and the figures into ``out``.
+
+    ``failed`` lists the runs that failed (``slug`` and ``error``); the report names
+    them and why, and says that a rerun retries them (docs/faults.md).
+    """
     out = Path(out)
     fits = fits_of(rows) if len(rows) >= 3 else {}
     res = resolution_check(rows, check_rows)
@@ -312,6 +317,10 @@ def write_report(study: Study, rows: list[dict[str, Any]], check_rows: list[dict
         _fmt(r["E_gp_fraction"], ".4f"), _fmt(r["M"], ".5f"), _fmt(r["phase_time"], ".4g"),
         _fmt(r["budget_residual_gp"], ".1e"), _fmt(r["budget_residual_k"], ".1e"),
         _fmt(r["wall_time_s"], ".2f")] for r in rows]))
+    if failed:
+        md += ["", f"## Failed runs ({len(failed)}: not written, not in the tables or fits; "
+               "a rerun retries them)", ""]
+        md += [f"- {r['slug']}: {r['error']}" for r in failed]
     md += ["", "## Checks", ""]
     if res:
         worst_ri = max(x["dRi_rel"] for x in res)

@@ -34,7 +34,6 @@ import math
 import os
 import tomllib
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -43,7 +42,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from .io import atomic_write_text, load, parameters_of, save, summary_of
+from .io import atomic_write_text, load, parameters_of, summary_of
 from .parameters import Parameters
 from .simulation import resolved_options
 
@@ -67,7 +66,7 @@ SUMMARY_COLUMNS = (
     "Fr", "Ri", "E_gp", "E_k", "E_k_species", "E_gp_fraction", "M", "phase_time",
     "ke_equilibrium_time", "gpe_equilibrium_time", "budget_residual_gp", "budget_residual_k",
     "mass_error", "wall_stress", "inertial_min", "inertial_max", "steady", "status", "t_end",
-    "t_end_s", "n_steps", "nfev", "wall_time_s", "cell_peclet",
+    "t_end_s", "n_steps", "nfev", "wall_time_s", "cell_peclet", "error",
 )
 
 
@@ -175,23 +174,15 @@ def load_study(path: str | os.PathLike[str], cells: int | None = None) -> Study:
 
 
 def _execute(spec: RunSpec, path: str) -> dict[str, Any]:
-    """Run one spec and write it atomically (worker side).
+    """Run one spec and write it atomically (worker side): :func:`segen.executor.execute`.
 
-    A failing run returns ``{"failed": True, "error": ...}`` instead of raising, so the
-    other runs of the study go on; nothing is written for it, and a rerun retries it.
+    A failing run, or one that violates :data:`segen.executor.LIMITS`, returns
+    ``{"failed": True, "error": ...}`` instead of raising, so the other runs of the
+    study go on; nothing is written for it, and a rerun retries it.
     """
-    import warnings
+    from .executor import execute
 
-    from .simulation import simulate
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            ds = simulate(spec.parameters, n_cells=spec.n_cells, **spec.options)
-        save(ds, path)
-    except Exception as e:  # report, never lose the other runs
-        return {"failed": True, "slug": spec.slug, "error": f"{type(e).__name__}: {e}"}
-    return dict(summary_of(ds), slug=spec.slug)
+    return execute(spec, path)
 
 
 def _finished(spec: RunSpec, path: Path) -> dict[str, Any] | None:
@@ -204,7 +195,7 @@ def _finished(spec: RunSpec, path: Path) -> dict[str, Any] | None:
             log.warning("%s holds another run: recomputing", path)
             return None
         summary = summary_of(ds)
-        needed = (set(SUMMARY_COLUMNS) - {"slug"}) | {"outputs_per_decade"}
+        needed = (set(SUMMARY_COLUMNS) - {"slug", "error"}) | {"outputs_per_decade"}
         if not needed <= set(summary):
             log.warning("%s was written by an older segen: recomputing", path)
             return None
@@ -217,6 +208,12 @@ def _finished(spec: RunSpec, path: Path) -> dict[str, Any] | None:
                 return None
         if summary.get("status") == "wall_time":
             return None  # cut short by a wall-clock limit: try again
+        from .executor import invariant_violations
+
+        bad = invariant_violations(summary)
+        if bad:  # written before the limits existed: never report it as a result
+            log.warning("%s violates %s: recomputing", path, "; ".join(bad))
+            return None
         return dict(summary, slug=spec.slug)
     except Exception as e:  # a damaged file is recomputed, never trusted
         log.warning("cannot read %s (%s): recomputing", path, e)
@@ -231,45 +228,74 @@ def run_many(
     dask: str | None = None,
     progress: Callable[[int, int], None] | None = None,
     desc: str = "runs",
+    max_wall_time: float | None = None,
 ) -> list[dict[str, Any]]:
-    """Run specs in parallel into ``folder`` (resumable); summaries in spec order."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    for stale in folder.glob(".*.tmp"):  # leftovers of a killed write
-        stale.unlink(missing_ok=True)
-    specs = list(specs)
-    results: list[dict[str, Any] | None] = [None] * len(specs)
-    todo = []
-    for k, s in enumerate(specs):
-        done = _finished(s, folder / f"{s.slug}.nc")
-        if done is None:
-            todo.append(k)
-        else:
-            results[k] = done
-    from tqdm import tqdm
+    """Run specs in parallel into ``folder`` (resumable); summaries in spec order.
 
-    bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, unit="run",
-               disable=None)
-    try:
-        if todo and dask:
-            _run_dask(specs, todo, folder, dask, results, bar)
-        elif todo:
-            workers = jobs or os.cpu_count() or 1
-            if workers == 1 or len(todo) == 1:
-                for k in todo:
-                    results[k] = _execute(specs[k], str(folder / f"{specs[k].slug}.nc"))
-                    bar.update(1)
+    Parameters
+    ----------
+    specs : iterable of RunSpec
+        The runs; those with a matching finished file in ``folder`` are not rerun.
+    folder : path
+        Output directory of the run files (locked for this study while it runs).
+    jobs : int, optional
+        Worker processes (default: the number of cores); 1 runs in this process.
+    dask : str, optional
+        A Dask scheduler address, or ``"local"``.
+    desc : str
+        Label of the progress bar.
+    max_wall_time : float, optional
+        Wall-clock limit of the whole call [s]: at it the study stops like SIGTERM.
+
+    Returns
+    -------
+    list of dict
+        One summary per spec (``{"failed": True, "error": ...}`` for a failed run).
+
+    Raises
+    ------
+    segen.executor.StudyStopped
+        On SIGINT/SIGTERM/SIGHUP, at ``max_wall_time`` or after a write that cannot
+        succeed; finished runs are kept and no temporary file is left.
+    segen.executor.StudyLocked
+        If another live study writes ``folder``.
+    segen.errors.InputError
+        If ``folder`` cannot be written.
+    """
+    import time
+
+    from .executor import remove_temporaries, run_dask, run_local, study_session
+
+    deadline = None if max_wall_time is None else time.monotonic() + max_wall_time
+    folder = Path(folder)
+    with study_session(folder) as sess:
+        remove_temporaries(folder)  # leftovers of a killed write
+        specs = list(specs)
+        results: list[dict[str, Any] | None] = [None] * len(specs)
+        todo = []
+        for k, s in enumerate(specs):
+            done = _finished(s, folder / f"{s.slug}.nc")
+            if done is None:
+                todo.append(k)
             else:
+                results[k] = done
+        sess.total += len(specs)
+        sess.finished += len(specs) - len(todo)
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, unit="run",
+                   disable=None)
+        try:
+            if todo and dask:
+                run_dask(specs, todo, folder, dask, results, bar, sess, deadline)
+            elif todo:
                 # Longest runs first keeps both cores busy to the end.
                 order = sorted(todo, key=lambda k: -_cost_hint(specs[k]))
-                with ProcessPoolExecutor(max_workers=min(workers, len(todo))) as pool:
-                    futs = {pool.submit(_execute, specs[k], str(folder / f"{specs[k].slug}.nc")): k
-                            for k in order}
-                    for fut in as_completed(futs):
-                        results[futs[fut]] = fut.result()
-                        bar.update(1)
-    finally:
-        bar.close()
+                run_local(specs, order, folder, jobs or os.cpu_count() or 1, results, bar,
+                          sess, deadline)
+        finally:
+            bar.close()
+            remove_temporaries(folder)
     return [r for r in results if r is not None]
 
 
@@ -278,24 +304,6 @@ def _cost_hint(spec: RunSpec) -> float:
 
     ts = time_scales(spec.parameters).nondimensional()
     return spec.n_cells * math.log10(max(ts["relaxation"], 10.0))
-
-
-def _run_dask(specs: list[RunSpec], todo: list[int], folder: Path, address: str,
-              results: list[dict[str, Any] | None], bar: Any) -> None:
-    try:
-        from dask.distributed import Client, LocalCluster
-        from dask.distributed import as_completed as das_completed
-    except ImportError:
-        raise ValueError("--dask needs dask.distributed: pip install 'segen[dask]'") from None
-    cluster = LocalCluster(processes=True, threads_per_worker=1) if address == "local" else None
-    with Client(cluster if cluster is not None else address) as client:
-        futs = {client.submit(_execute, specs[k], str(folder / f"{specs[k].slug}.nc"),
-                              pure=False): k for k in todo}
-        for fut in das_completed(list(futs)):
-            results[futs[fut]] = fut.result()
-            bar.update(1)
-    if cluster is not None:
-        cluster.close()
 
 
 def write_summary_csv(rows: list[dict[str, Any]], path: str | os.PathLike[str]) -> Path:
@@ -371,33 +379,40 @@ def fit_power_law(x: Any, y: Any, x_name: str = "x", y_name: str = "y") -> Power
 
 
 def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None = None,
-              dask: str | None = None, cells: int | None = None) -> dict[str, Any]:
+              dask: str | None = None, cells: int | None = None,
+              max_wall_time: float | None = None) -> dict[str, Any]:
     """Run a study into ``output`` and write its tables, figures and report.
 
-    Returns the dictionary the report is made from (summaries, fits, checks).
+    ``max_wall_time`` [s] limits the whole study: at it the study stops like SIGTERM
+    (:class:`segen.executor.StudyStopped`; a rerun resumes). Returns the dictionary
+    the report is made from (summaries, fits, checks).
     """
     import time
 
+    from .executor import study_session
     from .report import write_report
 
     if cells:
         study = load_study_override(study, cells)
     out = Path(output)
     start = time.perf_counter()
-    results = run_many(study.runs, out / "runs", jobs=jobs, dask=dask,
-                       desc=f"{study.name} runs")
-    check_results = (
-        run_many(study.check_runs, out / "runs", jobs=jobs, dask=dask, desc="resolution check")
-        if study.check_runs else []
-    )
+    with study_session(out / "runs"):  # one study per directory (docs/faults.md)
+        results = run_many(study.runs, out / "runs", jobs=jobs, dask=dask,
+                           desc=f"{study.name} runs", max_wall_time=max_wall_time)
+        left = None if max_wall_time is None else max_wall_time - (time.perf_counter() - start)
+        check_results = (
+            run_many(study.check_runs, out / "runs", jobs=jobs, dask=dask,
+                     desc="resolution check", max_wall_time=left)
+            if study.check_runs else []
+        )
     failed = [r for r in results + check_results if r.get("failed")]
     ok = {r["slug"] for r in results if not r.get("failed")}
     done = Study(study.name, [s for s in study.runs if s.slug in ok], study.check_runs,
                  study.output, study.description, study.kind)
     rows = [r for r in results if not r.get("failed")]
     check_rows = [r for r in check_results if not r.get("failed")]
-    write_summary_csv(rows, out / "summary.csv")
-    result = write_report(done, rows, check_rows, out) if rows else {}
+    write_summary_csv(rows + [r for r in results if r.get("failed")], out / "summary.csv")
+    result = write_report(done, rows, check_rows, out, failed) if rows else {}
     elapsed = time.perf_counter() - start
     log.info("study %s: %d runs (+%d checks) in %.1f s", study.name, len(rows),
              len(check_rows), elapsed)
