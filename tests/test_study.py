@@ -101,7 +101,7 @@ def test_solver_error_survives_a_process_boundary():
 def test_killed_sweep_loses_and_recomputes_nothing(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text(MINI.replace('kind = "paper"', 'kind = "generic"').replace(
-        "mu0 = [0.5, 0.8]", "mu0 = [0.5, 0.8, 1.2]").replace("check_cells = 48\n", ""))
+        "mu0 = [0.5, 0.8]", "mu0 = [0.5, 0.65, 0.8]").replace("check_cells = 48\n", ""))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "segen.cli", "sweep", str(f), "-o", str(out), "--jobs", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

@@ -25,10 +25,10 @@ how to recover):
 * **Invariants.** A run whose mass error, concentration bounds or budget residuals
   exceed :data:`LIMITS` is reported failed with the numbers, never as a result.
 
-Test hook: if the environment variable ``SEGEN_TEST_CRASH`` holds a run's slug, the
-worker running it ends itself with ``os._exit(70)`` a few steps into the integration
-(``segv:<slug>`` sends it SIGSEGV instead). It exists so that the tests can crash a
-worker for real; it costs one dictionary look-up per run otherwise.
+Test hook: if the environment variable ``SEGEN_TEST_CRASH`` names a run's slug (a
+comma-separated list of slugs), the process running it ends itself with ``os._exit(70)``
+a few steps into the integration (``segv:<slug>`` sends it SIGSEGV instead). It exists
+so that the tests can crash a worker for real; otherwise it costs one look-up per run.
 """
 
 from __future__ import annotations
@@ -215,6 +215,42 @@ class _Session:
     depth: int = 0
     finished: int = 0
     total: int = 0
+    #: The stop signal received, if any.
+    stop: int | None = None
+    #: While True the handler only records the signal (and wakes the waiting loop
+    #: through ``wake``): raising at an arbitrary point could land in a finaliser or a
+    #: weakref callback, where Python ignores the exception and the signal is lost.
+    defer: bool = False
+    wake: tuple[int, int] | None = None
+
+    def check(self, deadline: float | None = None) -> None:
+        """Raise if a stop signal came or ``deadline`` passed (in a run loop)."""
+        if self.stop is not None:
+            raise _Signalled(self.stop)
+        if deadline is not None and time.monotonic() >= deadline:
+            raise StudyStopped("the study's wall-clock limit was reached", 124,
+                               self.finished, self.total)
+
+    def drain(self) -> None:
+        """Empty the wake-up pipe."""
+        if self.wake is not None:
+            try:
+                while os.read(self.wake[0], 512):
+                    pass
+            except OSError:
+                pass
+
+
+@contextmanager
+def _deferred(sess: _Session) -> Iterator[None]:
+    """Signals only flag the session here; the loop calls ``sess.check`` itself."""
+    before = sess.defer
+    sess.defer = True
+    try:
+        sess.check()
+        yield
+    finally:
+        sess.defer = before
 
 
 _SESSIONS: dict[Path, _Session] = {}
@@ -319,8 +355,19 @@ def study_session(folder: str | os.PathLike[str]) -> Iterator[_Session]:
     sess.depth += 1
     previous: dict[int, Any] = {}
     if sess.depth == 1 and threading.current_thread() is threading.main_thread():
+        r, w = os.pipe()
+        os.set_blocking(r, False)
+        os.set_blocking(w, False)
+        sess.wake = (r, w)
+
         def handler(signum: int, frame: Any) -> None:
-            raise _Signalled(signum)
+            sess.stop = signum
+            try:
+                os.write(w, b"\0")
+            except OSError:  # the pipe is full: the loop is awake already
+                pass
+            if not sess.defer:
+                raise _Signalled(signum)
 
         for name in _STOP_SIGNALS:
             signum = getattr(signal, name, None)
@@ -328,6 +375,7 @@ def study_session(folder: str | os.PathLike[str]) -> Iterator[_Session]:
                 previous[signum] = signal.signal(signum, handler)
     try:
         yield sess
+        sess.check()  # a signal recorded but not yet acted on
     except _Signalled as e:  # outside a run loop (e.g. writing the report)
         raise StudyStopped(f"interrupted by {_signal_name(e.signum)}", 128 + e.signum,
                            sess.finished, sess.total) from None
@@ -335,6 +383,10 @@ def study_session(folder: str | os.PathLike[str]) -> Iterator[_Session]:
         for signum, old in previous.items():
             signal.signal(signum, old)
         sess.depth -= 1
+        if previous and sess.wake is not None:
+            for fd in sess.wake:
+                os.close(fd)
+            sess.wake = None
         if sess.depth == 0:
             del _SESSIONS[key]
             if sess.fd is not None:
@@ -354,15 +406,17 @@ def remove_temporaries(folder: Path) -> None:
 
 def _fault_hook(slug: str) -> Callable[[float], None] | None:
     """The documented test hook ``SEGEN_TEST_CRASH`` (see the module docstring)."""
-    target = os.environ.get("SEGEN_TEST_CRASH")
-    if not target or target.split(":", 1)[-1] != slug:
+    entries = os.environ.get("SEGEN_TEST_CRASH", "").split(",")
+    modes = [e.split(":", 1)[0] if ":" in e else "exit" for e in entries
+             if e.split(":", 1)[-1] == slug]
+    if not modes:
         return None
     steps = [0]
 
     def crash(t: float) -> None:
         steps[0] += 1
         if steps[0] == 5:  # a few steps in: the run is really under way
-            if target.startswith("segv:"):
+            if modes[0] == "segv":
                 os.kill(os.getpid(), signal.SIGSEGV)
             os._exit(70)
 
@@ -522,10 +576,7 @@ def _finish_workers(workers: list[_Worker]) -> None:
         w.conn.close()
 
 
-def _stopped_by(e: _Signalled | None, sess: _Session) -> StudyStopped:
-    if e is None:
-        return StudyStopped("the study's wall-clock limit was reached", 124,
-                            sess.finished, sess.total)
+def _stopped_by(e: _Signalled, sess: _Session) -> StudyStopped:
     return StudyStopped(f"interrupted by {_signal_name(e.signum)}", 128 + e.signum,
                         sess.finished, sess.total)
 
@@ -565,8 +616,7 @@ def run_local(specs: list[RunSpec], todo: list[int], folder: Path, jobs: int,
     if jobs == 1:
         try:
             for k in todo:
-                if deadline is not None and time.monotonic() >= deadline:
-                    raise _stopped_by(None, sess)
+                sess.check(deadline)
                 _record(results, k, execute(specs[k], path(k)), sess, bar)
         except _Signalled as e:
             raise _stopped_by(e, sess) from None
@@ -575,52 +625,55 @@ def run_local(specs: list[RunSpec], todo: list[int], folder: Path, jobs: int,
     queue = list(todo)
     workers: list[_Worker] = []
     try:
-        workers = [_Worker(ctx) for _ in range(min(jobs, len(queue)))]
-        while True:
-            for w in list(workers):
-                if w.task is None and not w.proc.is_alive():  # died idle: replace it
-                    w.proc.join()
-                    w.conn.close()
-                    workers.remove(w)
-                    if queue:
-                        workers.append(_Worker(ctx))
-            for w in workers:
-                if w.task is None and queue:
-                    w.task = queue.pop(0)
-                    w.conn.send((w.task, specs[w.task], path(w.task)))
-            busy = [w for w in workers if w.task is not None]
-            if not busy:
-                break
-            timeout = 1.0 if deadline is None else max(0.0, min(1.0, deadline -
-                                                                 time.monotonic()))
-            ready = wait([w.conn for w in busy] + [w.proc.sentinel for w in busy], timeout)
-            if deadline is not None and time.monotonic() >= deadline:
-                raise _stopped_by(None, sess)
-            for w in busy:
-                if w.task is None:
-                    continue
-                k = w.task
-                if w.conn in ready or w.conn.poll():
-                    try:
-                        _, res = w.conn.recv()
-                    except (EOFError, OSError):  # died while sending
-                        res = None
-                    if res is not None:
-                        w.task = None
-                        _record(results, k, res, sess, bar)
+        with _deferred(sess):
+            workers = [_Worker(ctx) for _ in range(min(jobs, len(queue)))]
+            while True:
+                for w in list(workers):
+                    if w.task is None and not w.proc.is_alive():  # died idle: replace it
+                        w.proc.join()
+                        w.conn.close()
+                        workers.remove(w)
+                        if queue:
+                            workers.append(_Worker(ctx))
+                for w in workers:
+                    if w.task is None and queue:
+                        w.task = queue.pop(0)
+                        w.conn.send((w.task, specs[w.task], path(w.task)))
+                busy = [w for w in workers if w.task is not None]
+                if not busy:
+                    break
+                timeout = 1.0 if deadline is None else max(0.0, min(1.0, deadline -
+                                                                     time.monotonic()))
+                wake = [] if sess.wake is None else [sess.wake[0]]
+                ready = wait([w.conn for w in busy] + [w.proc.sentinel for w in busy] + wake,
+                             timeout)
+                sess.drain()
+                sess.check(deadline)
+                for w in busy:
+                    if w.task is None:
                         continue
-                if w.proc.sentinel in ready or not w.proc.is_alive():
-                    w.proc.join()
-                    msg = _crash_message(w.proc.exitcode)
-                    log.warning("run %s: %s", specs[k].slug, msg)
-                    w.conn.close()
-                    for stale in folder.glob(f".{specs[k].slug}.nc.*.tmp"):
-                        stale.unlink(missing_ok=True)
-                    workers.remove(w)
-                    w.task = None
-                    _record(results, k, failure(specs[k], msg), sess, bar)
-                    if queue:  # a fresh worker takes the dead one's place
-                        workers.append(_Worker(ctx))
+                    k = w.task
+                    if w.conn in ready or w.conn.poll():
+                        try:
+                            _, res = w.conn.recv()
+                        except (EOFError, OSError):  # died while sending
+                            res = None
+                        if res is not None:
+                            w.task = None
+                            _record(results, k, res, sess, bar)
+                            continue
+                    if w.proc.sentinel in ready or not w.proc.is_alive():
+                        w.proc.join()
+                        msg = _crash_message(w.proc.exitcode)
+                        log.warning("run %s: %s", specs[k].slug, msg)
+                        w.conn.close()
+                        for stale in folder.glob(f".{specs[k].slug}.nc.*.tmp"):
+                            stale.unlink(missing_ok=True)
+                        workers.remove(w)
+                        w.task = None
+                        _record(results, k, failure(specs[k], msg), sess, bar)
+                        if queue:  # a fresh worker takes the dead one's place
+                            workers.append(_Worker(ctx))
     except _Signalled as e:
         _stop_workers(workers)
         workers = []
@@ -670,23 +723,23 @@ def run_dask(specs: list[RunSpec], todo: list[int], folder: Path, address: str,
                                   pure=False, retries=1): k for k in todo}
             pending = set(futs)
             try:
-                while pending:
-                    timeout = 1.0 if deadline is None else max(
-                        0.01, min(1.0, deadline - time.monotonic()))
-                    try:
-                        done, pending = dask_wait(pending, timeout=timeout,
-                                                  return_when="FIRST_COMPLETED")
-                    except TimeoutError:
-                        done = set()
-                    if deadline is not None and time.monotonic() >= deadline:
-                        raise _stopped_by(None, sess)
-                    for fut in done:
-                        k = futs[fut]
+                with _deferred(sess):
+                    while pending:
+                        timeout = 0.25 if deadline is None else max(
+                            0.01, min(0.25, deadline - time.monotonic()))
                         try:
-                            res = fut.result()
-                        except Exception as e:  # KilledWorker after repeated deaths...
-                            res = failure(specs[k], f"on Dask: {type(e).__name__}: {e}")
-                        _record(results, k, res, sess, bar)
+                            done, pending = dask_wait(pending, timeout=timeout,
+                                                      return_when="FIRST_COMPLETED")
+                        except TimeoutError:
+                            done = set()
+                        sess.check(deadline)
+                        for fut in done:
+                            k = futs[fut]
+                            try:
+                                res = fut.result()
+                            except Exception as e:  # KilledWorker after repeated deaths...
+                                res = failure(specs[k], f"on Dask: {type(e).__name__}: {e}")
+                            _record(results, k, res, sess, bar)
             except _Signalled as e:
                 client.cancel(list(pending))
                 raise _stopped_by(e, sess) from None
