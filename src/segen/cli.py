@@ -269,6 +269,8 @@ def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
     study = load_study(path)
     out = args.output or Path(study.output or "results")
     overrides = {"cells": getattr(args, "cells", None)}
+    if args.max_wall_time is not None and args.max_wall_time <= 0:
+        raise UsageError(f"--max-wall-time {args.max_wall_time:g} must be positive [s]")
     try:
         result = run_study(study, out, jobs=args.jobs, dask=args.dask,
                            max_wall_time=args.max_wall_time, **overrides)

@@ -476,8 +476,7 @@ def _crash_message(exitcode: int | None) -> str:
         how = f"was killed by {_signal_name(-exitcode)}"
     else:
         how = f"exited with status {exitcode}"
-    return (f"the worker process {how} during this run (a crash, not an error of the "
-            "run: memory? a compiled library?); a rerun retries it")
+    return f"its worker process {how} during the run (a crash: out of memory? a bug?)"
 
 
 # ---------------------------------------------------------------------------------------
@@ -665,7 +664,6 @@ def run_local(specs: list[RunSpec], todo: list[int], folder: Path, jobs: int,
                     if w.proc.sentinel in ready or not w.proc.is_alive():
                         w.proc.join()
                         msg = _crash_message(w.proc.exitcode)
-                        log.warning("run %s: %s", specs[k].slug, msg)
                         w.conn.close()
                         for stale in folder.glob(f".{specs[k].slug}.nc.*.tmp"):
                             stale.unlink(missing_ok=True)

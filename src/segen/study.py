@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from .errors import InputError
 from .io import atomic_write_text, load, parameters_of, summary_of
 from .parameters import Parameters
 from .simulation import resolved_options
@@ -266,6 +267,8 @@ def run_many(
 
     from .executor import remove_temporaries, run_dask, run_local, study_session
 
+    if jobs is not None and (isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1):
+        raise InputError(f"jobs = {jobs!r} must be a positive integer (worker processes)")
     deadline = None if max_wall_time is None else time.monotonic() + max_wall_time
     folder = Path(folder)
     with study_session(folder) as sess:
