@@ -52,6 +52,7 @@ from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .budgets import SHEAR_CELL_BUDGETS
 from .errors import InputError
 
 if TYPE_CHECKING:
@@ -119,17 +120,15 @@ class Limit:
 #: rtol 1e-4, 3.2e-6 at 1e-6, 5.4e-8 at 1e-8; the KE residuals are smaller still.
 LIMITS: tuple[Limit, ...] = (
     Limit("mass_error", -1e-10, 1e-10,
-          "int phi dz is conserved to round-off by construction (docs/model.md section 3)"),
+          "int phi dz is conserved to round-off by construction (docs/model.md section 2)"),
     Limit("phi_min", -1e-6, math.inf,
           "a concentration below 0 beyond integrator noise: the grid is too coarse"),
     Limit("phi_max", -math.inf, 1.0 + 1e-6,
           "a concentration above 1 beyond integrator noise: the grid is too coarse"),
-    Limit("budget_residual_gp", -1e-3, 1e-3,
-          "the GPE budget must close to 0.1 % of the integrated terms"),
-    Limit("budget_residual_k", -1e-3, 1e-3,
-          "the mixture KE budget must close to 0.1 % of the integrated terms"),
-    Limit("budget_residual_ks", -1e-3, 1e-3,
-          "the species KE budget must close to 0.1 % of the integrated terms"),
+    # one per budget of the shear cell (gp, k, ks), named from the one table of budgets
+    *(Limit(b.residual, -1e-3, 1e-3,
+            f"the {b.energy} budget must close to 0.1 % of the integrated terms")
+      for b in SHEAR_CELL_BUDGETS.values()),
 )
 
 
