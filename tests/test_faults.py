@@ -345,14 +345,19 @@ def test_a_dask_worker_killed_mid_run(tmp_path):
         os.kill(pids[busy[0]], signal.SIGKILL)
         thread.join(WAIT)
         assert not thread.is_alive()
+        # the scheduler's own record: the killed worker's task was started a second time
+        started = [t.key for t in cluster.scheduler.transition_log
+                   if t.finish == "processing" and "execute" in str(t.key)]
+        assert sorted(started.count(k) for k in set(started)) == [1, 2], started
     assert [r.get("failed") for r in rows] == [None, None], rows
     # the same results as the local executor's, to the last bit
     from segen.io import load
 
     for s in specs:
         a, b = load(tmp_path / "local" / f"{s.slug}.nc"), load(tmp_path / "dask" / f"{s.slug}.nc")
-        for name in ("phi", "u", "E_gp", "E_k", "budget_residual_gp"):
-            np.testing.assert_array_equal(a[name].values, b[name].values)
+        assert set(a.data_vars) == set(b.data_vars) and len(a.data_vars) > 20
+        for name in a.data_vars:
+            np.testing.assert_array_equal(a[name].values, b[name].values, err_msg=name)
     drop = {"wall_time_s", "slug"}
     assert [{k: v for k, v in r.items() if k not in drop} for r in rows] == \
         [{k: v for k, v in r.items() if k not in drop} for r in local]
