@@ -70,6 +70,7 @@ __all__ = [
     "run_local",
     "run_dask",
     "LOCK_NAME",
+    "remove_temporaries",
 ]
 
 log = logging.getLogger(__name__)
@@ -535,7 +536,16 @@ class _Worker:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid()),
                                 name="segen-worker", daemon=True)
-        self.proc.start()
+        # Born ignoring SIGINT (an ignored signal stays ignored across exec): Ctrl-C
+        # reaches the whole process group, and a worker still importing would otherwise
+        # print a KeyboardInterrupt traceback.
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            self.proc.start()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
         child.close()
         self.task: int | None = None
 
