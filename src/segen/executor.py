@@ -45,18 +45,30 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from .budgets import SHEAR_CELL_BUDGETS
 from .errors import InputError
+from .parameters import Parameters
 
-if TYPE_CHECKING:
-    from .study import RunSpec
+
+class RunSpec(Protocol):
+    """What the executor needs of a run (:class:`segen.study.RunSpec` has it); a
+    protocol, so that imports flow one way (``study`` -> ``executor``)."""
+
+    @property
+    def parameters(self) -> Parameters: ...
+    @property
+    def n_cells(self) -> int: ...
+    @property
+    def slug(self) -> str: ...
+    @property
+    def options(self) -> dict[str, Any]: ...
 
 __all__ = [
     "LIMITS",
@@ -603,7 +615,7 @@ def _record(results: list[dict[str, Any] | None], k: int, res: dict[str, Any],
                            "command to resume")
 
 
-def run_local(specs: list[RunSpec], todo: list[int], folder: Path, jobs: int,
+def run_local(specs: Sequence[RunSpec], todo: list[int], folder: Path, jobs: int,
               results: list[dict[str, Any] | None], bar: Any, sess: _Session,
               deadline: float | None = None) -> None:
     """Run ``specs[k]`` for ``k`` in ``todo`` on ``jobs`` worker processes.
@@ -699,7 +711,7 @@ def run_local(specs: list[RunSpec], todo: list[int], folder: Path, jobs: int,
 # ---------------------------------------------------------------------------------------
 
 
-def run_dask(specs: list[RunSpec], todo: list[int], folder: Path, address: str,
+def run_dask(specs: Sequence[RunSpec], todo: list[int], folder: Path, address: str,
              results: list[dict[str, Any] | None], bar: Any, sess: _Session,
              deadline: float | None = None) -> None:
     """Run ``specs[k]`` for ``k`` in ``todo`` on a Dask cluster.
