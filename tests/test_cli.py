@@ -147,7 +147,7 @@ def test_failed_study_run_exits_1_after_writing_the_others(tmp_path, monkeypatch
 
     study = tmp_path / "s.toml"
     study.write_text("[study]\ncells = 12\n[study.run]\nrtol = 1e-6\nsteady_tol = 1e-6\n"
-                     "[[grid]]\nmu0 = 0.8\nsize_ratio = [1.25, 1.5, 2.0, 2.5]\n")
+                     "[[grid]]\nmu0 = 0.8\nsize_ratio = [1.25, 1.5, 2.0, 1.75]\n")
     real = simulation.simulate
 
     def flaky(prm, **kw):
@@ -163,7 +163,7 @@ def test_failed_study_run_exits_1_after_writing_the_others(tmp_path, monkeypatch
     assert "rerun retries" in err[0]
     assert len(list((out / "runs").glob("*.nc"))) == 3
     report = (out / "report.md").read_text()
-    assert "| 0.8 | 2.5 |" in report and "**Not included**: 1 run(s) failed" in report
+    assert "| 0.8 | 1.75 |" in report and "**Not included**: 1 run(s) failed" in report
 
 
 def test_every_run_option_has_one_flag_and_one_run_key():
