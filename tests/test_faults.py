@@ -27,7 +27,7 @@ import pytest
 from segen.executor import LIMITS, LOCK_NAME, StudyStopped, invariant_violations
 from segen.study import load_study, run_many
 
-# Runs of about 1-2 s each on an idle core: long enough to be killed in the middle.
+# Three runs of about 1-2 s each on an idle core: long enough to be killed in the middle.
 SLOW = """
 [study]
 name = "slow"
@@ -36,7 +36,10 @@ cells = 400
 rtol = 1e-9
 [[grid]]
 mu0 = [0.5, 0.8]
-size_ratio = [1.5, 2.0]
+size_ratio = 1.5
+[[grid]]
+mu0 = 0.8
+size_ratio = 2.0
 """
 # Runs of about 0.1-0.5 s.
 TINY = """
@@ -132,7 +135,7 @@ def test_a_killed_study_leaves_no_worker_and_loses_no_run(tmp_path, sig, status)
         _wait_for(lambda: len(list(runs.glob("*.nc"))) >= 1, what="a finished run")
         workers = _children(proc.pid)
         sums = _sums(runs)
-        assert 1 <= len(sums) < 4, "the kill must land while runs remain"
+        assert 1 <= len(sums) < 3, "the kill must land while runs remain"
         assert len(_alive(workers)) >= 2  # two workers (and the resource tracker)
         if sig == signal.SIGINT:
             os.killpg(proc.pid, sig)  # what Ctrl-C in a terminal does: the whole group
@@ -153,12 +156,14 @@ def test_a_killed_study_leaves_no_worker_and_loses_no_run(tmp_path, sig, status)
     after = _sums(runs)
     assert {k: after[k] for k in sums} == sums  # finished runs untouched
     assert not _temporaries(out)
-    if sig == signal.SIGTERM:
-        return  # resumption is shown for the other two
-    r = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=WAIT)
+    if sig != signal.SIGINT:
+        return  # resumption after SIGKILL: test_study.py::test_killed_sweep_...
+    # resume (the executor alone: the report's figures would only cost time here)
+    r = subprocess.run(_driver(study, runs), capture_output=True, text=True, env=_env(),
+                       timeout=WAIT)
     assert r.returncode == 0, r.stderr
     final = _sums(runs)
-    assert len(final) == 4 and {k: final[k] for k in sums} == sums  # nothing recomputed
+    assert len(final) == 3 and {k: final[k] for k in sums} == sums  # nothing recomputed
     assert not _temporaries(out)
 
 
