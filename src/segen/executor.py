@@ -8,7 +8,8 @@ how to recover):
 * **No orphans.** Workers are started with the ``spawn`` method (no fork server is left
   behind), ask the kernel to send them SIGTERM when the study's process dies
   (``prctl(PR_SET_PDEATHSIG)`` on Linux) and watch their parent's pid from a thread as
-  well, so a study killed by SIGKILL takes its workers with it within a second or two.
+  well; SIGTERM ends a worker at once, except while it writes (then it first removes
+  its temporary file), so a study killed by SIGKILL takes its workers with it.
 * **Clean interruption.** SIGINT, SIGTERM and SIGHUP raise :class:`StudyStopped` in the
   study's process: the runs in progress are abandoned (their workers are stopped and
   their temporary files removed), finished runs stay, and a rerun of the same command
@@ -477,10 +478,30 @@ def execute(spec: RunSpec, path: str) -> dict[str, Any]:
     if bad:
         return failure(spec, "invariant violated: " + "; ".join(bad))
     try:
-        save(ds, path)
+        with _graceful_write():
+            save(ds, path)
     except OSError as e:
         return failure(spec, f"cannot write {path}: {e.strerror or e}", write_errno=e.errno)
     return dict(summary, slug=spec.slug)
+
+
+#: True in a worker process: SIGTERM kills it at once (the integration may be one
+#: compiled call that holds the interpreter for minutes, where a Python handler would
+#: wait), except while it writes, when SIGTERM lets segen.io.save remove its
+#: temporary file first.
+_IN_WORKER = False
+
+
+@contextmanager
+def _graceful_write() -> Iterator[None]:
+    if not _IN_WORKER:
+        yield
+        return
+    signal.signal(signal.SIGTERM, lambda s, f: sys.exit(128 + s))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _crash_message(exitcode: int | None) -> str:
@@ -522,11 +543,13 @@ def _die_with_parent(parent: int) -> None:
 
 def _worker_main(conn: Connection, parent: int) -> None:
     """Loop of a worker process: receive ``(k, spec, path)``, send ``(k, result)``."""
+    global _IN_WORKER
+    _IN_WORKER = True
     _die_with_parent(parent)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the
-    # study's process decides what to do; SIGTERM ends the worker through SystemExit,
-    # so that a write in progress removes its temporary file.
-    signal.signal(signal.SIGTERM, lambda s, f: sys.exit(128 + s))
+    # Ctrl-C reaches the whole group: the study's process decides what to do. SIGTERM
+    # kills at once, except during a write (_graceful_write).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         while True:
             try:
@@ -538,8 +561,8 @@ def _worker_main(conn: Connection, parent: int) -> None:
             k, spec, path = msg
             conn.send((k, execute(spec, path)))
     except SystemExit as e:
-        # Stopped: the temporary file of a write in progress is gone (segen.io.save
-        # removes it on the way out); skip the interpreter's slow teardown.
+        # Stopped while writing: the temporary file is gone (segen.io.save removes it
+        # on the way out); skip the interpreter's slow teardown.
         os._exit(e.code if isinstance(e.code, int) else 1)
 
 
