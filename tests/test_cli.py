@@ -96,10 +96,12 @@ def test_solver_failure_is_one_line(monkeypatch, capsys):
     def boom(*a, **k):
         raise SolverError("BDF failed at t = 0.5 (step size too small); try Radau", 0.5, "x")
 
-    monkeypatch.setattr(simulation, "simulate", boom)
-    assert main(["run", "--cells", "10"]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "t = 0.5" in err[0]
+    # _integrate: the integration behind both simulate (-o) and run_summary (no file)
+    monkeypatch.setattr(simulation, "_integrate", boom)
+    for args in (["run", "--cells", "10"], ["run", "--cells", "10", "-o", "unused.nc"]):
+        assert main(args) == 1
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "t = 0.5" in err[0]
 
 
 def test_info_prints_the_regularisation_table():
@@ -121,7 +123,8 @@ def test_an_internal_value_error_is_a_failure_not_bad_input(monkeypatch, capsys)
     def no_bracket(*a, **k):
         raise ValueError("f(a) and f(b) must have different signs")
 
-    monkeypatch.setattr(simulation, "simulate", no_bracket)
+    # _integrate: the integration behind both simulate (-o) and run_summary (no file)
+    monkeypatch.setattr(simulation, "_integrate", no_bracket)
     assert main(["run", "--cells", "10"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "different signs" in err[0] and "try" in err[0]
@@ -135,7 +138,7 @@ def test_input_error_from_deep_inside_is_bad_input(monkeypatch, capsys):
     def refuse(*a, **k):
         raise InputError("initial profile must be finite and within [0, 1]")
 
-    monkeypatch.setattr(simulation, "simulate", refuse)
+    monkeypatch.setattr(simulation, "_integrate", refuse)  # as above
     assert main(["run", "--cells", "10"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["segen: error: initial profile must be finite and within [0, 1]"]

@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import scipy.sparse as sp
 from numba import njit, types
 from numba.extending import overload
 from numpy.typing import ArrayLike, NDArray
@@ -52,6 +51,9 @@ from .segregation import (
     segregation_diffusion_ratio,
     segregation_function_law,
 )
+
+if TYPE_CHECKING:  # scipy.sparse only for scipy's integrators (start-up time)
+    import scipy.sparse as sp
 
 __all__ = [
     "ShearCell", "pressure_profile", "FaceQuantities", "FaceDerivatives", "KernelInputs",
@@ -392,12 +394,16 @@ class ShearCell:
     def jacobian(self, t: float, y: FloatArray) -> sp.csc_matrix:
         """Analytic Jacobian ``d rhs / d y`` as a sparse CSC matrix (banded pattern)."""
         ab = self.jacobian_banded(t, y)
+        import scipy.sparse as sp
+
         r, c, s = self._jac_pattern
         n = self.n_unknowns
         return sp.csc_matrix((ab[s, c], (r, c)), shape=(n, n))
 
     def jacobian_sparsity(self) -> sp.csc_matrix:
         """The banded sparsity pattern (for finite-difference Jacobians)."""
+        import scipy.sparse as sp
+
         r, c, _ = self._jac_pattern
         n = self.n_unknowns
         return sp.csc_matrix((np.ones(r.size), (r, c)), shape=(n, n))

@@ -25,17 +25,26 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.integrate import BDF, LSODA, Radau
-from scipy.optimize import brentq
 
 from .bdf import BandedBDF
 from .errors import InputError
+from .roots import bracketed_root
 
 __all__ = ["integrate", "Integration", "SignChange", "SolverError", "SteadyCriterion", "METHODS"]
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
-METHODS: dict[str, Any] = {"BandedBDF": BandedBDF, "BDF": BDF, "Radau": Radau, "LSODA": LSODA}
+METHODS: tuple[str, ...] = ("BandedBDF", "BDF", "Radau", "LSODA")
+
+
+def _solver_class(method: str) -> Any:
+    """The integrator class of ``method``; scipy.integrate is imported only when asked for
+    (it adds about 0.1 s to the start-up of a ``segen run`` that does not use it)."""
+    if method == "BandedBDF":
+        return BandedBDF
+    import scipy.integrate
+
+    return getattr(scipy.integrate, method)
 
 # Step quadrature: 4-point Gauss-Lobatto on [0, 1] (exact to degree 5, the highest
 # order of BDF's dense output). Its end points are the step's end states, so each
@@ -258,7 +267,7 @@ def integrate(
         opts.update(jac=jac_banded, bandwidth=bandwidth)
     elif jac is not None:
         opts["jac"] = jac
-    solver = METHODS[method](fun, 0.0, y0, t_max, **opts)
+    solver = _solver_class(method)(fun, 0.0, y0, t_max, **opts)
 
     out_t = np.asarray(sorted(t for t in output_times if 0.0 < t < t_max), dtype=float)
     quad = _Quadrature(integrand, y0)
@@ -417,9 +426,13 @@ class _Crossings:
             a = max(t_old, s.t_min)
             if np.sign(s.g(a, dense(a))) == np.sign(g_new):
                 continue
+            # segen.roots, not scipy.optimize.brentq: importing scipy.optimize would cost
+            # more start-up time than a short run spends integrating
+            def g_of_t(tt: float, s: SignChange = s, d: Any = dense) -> float:
+                return float(s.g(tt, d(tt)))
+
             self.crossings[s.name].append(
-                float(brentq(lambda tt, s=s, d=dense: s.g(tt, d(tt)), a, t_new, xtol=1e-12 * t_new))
-            )
+                bracketed_root(g_of_t, a, t_new, xtol=1e-12 * t_new))
 
 
 def _stopping(solver: Any, steady: Callable[[float, FloatArray, FloatArray], bool] | None,

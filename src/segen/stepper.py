@@ -37,7 +37,6 @@ from typing import Any
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
-from scipy.optimize import brentq
 
 from .bdf import (
     _ALPHA,
@@ -60,6 +59,7 @@ from .bdf import (
 from .energetics import _rate_kernel
 from .model import ShearCell, _jacobian_kernel, _rhs_kernel
 from .numbers import froude, stress_number
+from .roots import bracketed_root
 from .solver import Integration, SignChange, SolverError, SteadyCriterion
 
 __all__ = ["run_shear_cell"]
@@ -585,7 +585,8 @@ def _locate(D: FloatArray, fs: FloatArray, st: Any, s: SignChange, kargs: tuple[
                             kargs, rargs)[comp])
 
     a = max(t_old, s.t_min)
-    return float(brentq(g, a, t_new, xtol=1e-12 * t_new))
+    # segen.roots, not scipy.optimize.brentq (its import costs start-up time)
+    return bracketed_root(g, a, t_new, xtol=1e-12 * t_new)
 
 
 # Steps run in the loop above; MAX_ORDER is re-exported for the tests' bounds.
