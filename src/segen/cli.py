@@ -134,11 +134,15 @@ def _build_parser() -> _Parser:
     paper.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     paper.add_argument("--dask", help="run on a Dask scheduler at this address ('local' "
                        "starts a local cluster)")
+    paper.add_argument("--max-wall-time", type=_float, help="stop the study cleanly after "
+                       "this many seconds (exit status 124; rerun to resume)")
     sweep = sub.add_parser("sweep", help="run a study described by a TOML file")
     sweep.add_argument("study", type=Path, help="study TOML file")
     sweep.add_argument("-o", "--output", type=Path, help="output folder (default: from file)")
     sweep.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     sweep.add_argument("--dask", help="Dask scheduler address, or 'local'")
+    sweep.add_argument("--max-wall-time", type=_float, help="stop the study cleanly after "
+                       "this many seconds (exit status 124; rerun to resume)")
     sub.add_parser("info", help="print the parameter table and the regularisation choices")
     from .regime_cli import add_parser as add_map_parser
 
@@ -316,14 +320,24 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
+    from .executor import StudyLocked, StudyStopped
     from .report import write_report
     from .study import load_study, paper_study_path, run_study
 
     path = paper_study_path() if paper else args.study
     study = load_study(path)
     out = args.output or Path(study.output or "results")
-    result = run_study(study, out, jobs=args.jobs, dask=args.dask,
-                       cells=getattr(args, "cells", None))
+    if args.max_wall_time is not None and args.max_wall_time <= 0:
+        raise InputError(f"--max-wall-time {args.max_wall_time:g} must be positive [s]")
+    try:
+        result = run_study(study, out, jobs=args.jobs, dask=args.dask,
+                           cells=getattr(args, "cells", None), max_wall_time=args.max_wall_time)
+    except StudyStopped as e:  # signal or wall-clock limit: 130 / 143 / 124, see docs/faults.md
+        print(f"segen: {e}", file=sys.stderr)
+        return e.exit_status
+    except StudyLocked as e:
+        print(f"segen: {e}", file=sys.stderr)
+        return 1
     report = write_report(result)["report"] if result.rows else None
     print(f"{study.name}: {len(result.rows)} runs (+{len(result.check_rows)} resolution "
           f"checks) in {result.elapsed_s:.1f} s; report: {report or 'none (no finished run)'}")

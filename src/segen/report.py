@@ -441,6 +441,10 @@ def write_report(result: StudyResult) -> dict[str, Any]:
         head = [f"run ({' / '.join(study.grid_keys)})", *head]
         table = [[str(r.get("run", r["slug"])), *t] for r, t in zip(rows, table, strict=True)]
     md.append(_table(head, table))
+    if result.failed:  # every failed run and why (docs/faults.md)
+        md += ["", f"## Failed runs ({len(result.failed)}: not written, not in the tables or "
+               "fits; a rerun retries them)", ""]
+        md += [f"- {r['slug']}: {r['error']}" for r in result.failed]
     md += ["", "## Checks", ""]
     if res:
         worst_ri = max(x["dRi_rel"] for x in res)

@@ -48,16 +48,16 @@ from .bdf import (
     NEWTON_MAXITER,
     BandedBDF,
     _dense,
+    _dense_into,
     _order_norms,
-    _predict,
-    _rms,
+    _predict_into,
     _update_D,
     band_lu,
     band_solve_inplace,
     change_D,
 )
-from .energetics import _rate_kernel
-from .model import ShearCell, _jacobian_kernel, _rhs_kernel
+from .energetics import _rate_kernel, _rate_kernel_into
+from .model import ShearCell, _jacobian_kernel, _rhs_into, _rhs_kernel
 from .numbers import froude, stress_number
 from .roots import bracketed_root
 from .solver import Integration, SignChange, SolverError, SteadyCriterion
@@ -101,26 +101,108 @@ def _rates(y, kargs, rargs):
     return out
 
 
+@njit(cache=True)
+def _f_into(y, kargs, w, out):
+    """:func:`_f` into ``out``; ``w`` (4 x (N + 1)) is work space for the face arrays."""
+    _rhs_into(y, kargs, w[0], w[1], w[2], w[3], out)
+
+
+@njit(cache=True)
+def _rates_into(y, kargs, rargs, w, out):
+    """:func:`_rates` into ``out``, with ``w`` as in :func:`_f_into`."""
+    r = _rate_kernel_into(y, kargs, rargs[0], rargs[1], rargs[2], w[0], w[1], w[2], w[3])
+    for i in range(len(r)):
+        out[i] = r[i]
+
+
 # --- steps ----------------------------------------------------------------------------
 
 
 @njit(cache=True)
-def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
+def _band_solve_33(ab, piv, x):
+    """``band_solve_inplace(ab, piv, x, 3, 3)`` with the band held in registers.
+
+    The same operations on every entry of ``x`` in the same order as
+    :func:`segen.bdf.band_solve_inplace` (the result agrees to the last bit), but the
+    entries still being updated (4 in the forward, 7 in the backward substitution) are
+    kept in local variables instead of being stored and reloaded at every column: the
+    loop-carried dependence then runs through registers, not through memory, which
+    halves the cost of the solve (the Newton iteration's second-largest cost after the
+    right-hand side).
+    """
+    n = x.size
+    if n < 8:
+        band_solve_inplace(ab, piv, x, 3, 3)
+        return
+    off = 6
+    last = ab.shape[1] - 1
+    # L y = P b: w0 .. w3 hold x[j] .. x[j + 3], the entries column j still updates
+    w0, w1, w2, w3 = x[0], x[1], x[2], x[3]
+    for j in range(n - 3):
+        p = piv[j] - j
+        if p == 1:
+            w0, w1 = w1, w0
+        elif p == 2:
+            w0, w2 = w2, w0
+        elif p == 3:
+            w0, w3 = w3, w0
+        x[j] = w0
+        xj = w0
+        w0 = w1 - ab[j, off + 1] * xj
+        w1 = w2 - ab[j, off + 2] * xj
+        w2 = w3 - ab[j, off + 3] * xj
+        w3 = x[j + 4] if j + 4 < n else 0.0
+    x[n - 3], x[n - 2], x[n - 1] = w0, w1, w2  # the last columns as in segen.bdf
+    for j in range(n - 3, n):
+        p = piv[j]
+        if p != j:
+            tmp = x[j]
+            x[j] = x[p]
+            x[p] = tmp
+        xj = x[j]
+        for i in range(1, n - j):
+            x[j + i] -= ab[j, off + i] * xj
+    # U x = y: v0 .. v6 hold x[j], x[j - 1], ..., x[j - 6]
+    v0, v1, v2, v3 = x[n - 1], x[n - 2], x[n - 3], x[n - 4]
+    v4, v5, v6 = x[n - 5], x[n - 6], x[n - 7]
+    for j in range(n - 1, 5, -1):
+        xj = v0 * ab[j, last]
+        x[j] = xj
+        v0 = v1 - ab[j, off - 1] * xj
+        v1 = v2 - ab[j, off - 2] * xj
+        v2 = v3 - ab[j, off - 3] * xj
+        v3 = v4 - ab[j, off - 4] * xj
+        v4 = v5 - ab[j, off - 5] * xj
+        v5 = v6 - ab[j, off - 6] * xj
+        v6 = x[j - 7] if j >= 7 else 0.0
+    x[5], x[4], x[3], x[2], x[1], x[0] = v0, v1, v2, v3, v4, v5
+    for j in range(5, -1, -1):
+        xj = x[j] * ab[j, last]
+        x[j] = xj
+        for i in range(0, j):
+            x[i] -= ab[j, off + i - j] * xj
+
+
+@njit(cache=True)
+def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d, w, dy, f,
+            inv_scale):
     """Newton iterations of one BDF step (``BandedBDF._newton``, compiled).
 
-    The iterate and the accumulated correction are written into ``y`` and ``d``.
+    The iterate and the accumulated correction are written into ``y`` and ``d``;
+    ``w`` is work space for the right-hand side (:func:`_f_into`), ``dy``, ``f`` and
+    ``inv_scale`` for the iteration (given, so that no step allocates).
     """
     n = y_predict.size
     y[:] = y_predict
     d[:] = 0.0
-    dy = np.empty(n)
-    inv_scale = 1.0 / scale
+    for i in range(n):
+        inv_scale[i] = 1.0 / scale[i]
     dy_norm_old = -1.0
     converged = False
     k = 0
     tol = fs[_NTOL]
     for k in range(NEWTON_MAXITER):
-        f = _f(y, kargs)
+        _f_into(y, kargs, w, f)
         st[_NFEV] += 1
         finite = True
         for i in range(n):
@@ -131,7 +213,7 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
             dy[i] = c * v - psi[i] - d[i]
         if not finite:
             break
-        band_solve_inplace(ab, piv, dy, 3, 3)
+        _band_solve_33(ab, piv, dy)
         s = 0.0
         for i in range(n):
             v = dy[i] * inv_scale[i]
@@ -152,12 +234,13 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d):
 
 
 @njit(cache=True)
-def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
+def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w, v):
     """One accepted step of ``BandedBDF.step`` (compiled). Returns False on failure.
 
     ``D`` (difference array), ``J`` (banded Jacobian), ``LU``/``piv`` (factors of
     ``I - c J``), ``y`` (state) and the float/int state ``fs``/``st`` are updated in
-    place; ``kargs`` are the model's kernel arguments.
+    place; ``kargs`` are the model's kernel arguments, ``w`` work space (:func:`_f_into`)
+    and ``v`` (at least 8 x n) work space of the step.
     """
     t = fs[_T]
     min_step = 10.0 * abs(np.nextafter(t, np.inf) - t)
@@ -169,8 +252,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
         st[_NEQ] = 0
     current_jac = False
     rtol, atol, t_bound = fs[_RTOL], fs[_ATOL], fs[_T_BOUND]
-    y_new = np.empty(y.size)
-    d = np.empty(y.size)
+    y_new, d, y_predict, psi, scale = v[0], v[1], v[2], v[3], v[4]
     while True:
         if h_abs < min_step:
             return False
@@ -181,7 +263,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
             st[_NEQ] = 0
             st[_LU_OK] = 0
         h_abs = t_new - t
-        y_predict, psi, scale = _predict(D, order, _GAMMA, _ALPHA, atol, rtol)
+        _predict_into(D, order, _GAMMA, _ALPHA, atol, rtol, y_predict, psi, scale)
         c = h_abs / _ALPHA[order]
         converged = False
         n_iter = 0
@@ -193,7 +275,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
                 st[_NLU] += 1
                 st[_LU_OK] = 1
             converged, n_iter = _newton(t_new, y_predict, c, psi, scale, LU, piv, fs, st,
-                                        kargs, y_new, d)
+                                        kargs, y_new, d, w, v[5], v[6], v[7])
             if not converged:
                 if current_jac:
                     break
@@ -208,8 +290,13 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs):
             st[_LU_OK] = 0
             continue
         safety = 0.9 * (2 * NEWTON_MAXITER + 1) / (2 * NEWTON_MAXITER + n_iter)
-        scale = atol + rtol * np.abs(y_new)
-        error_norm = _rms(_ERROR_CONST[order] * d, scale)
+        ec = _ERROR_CONST[order]
+        s = 0.0
+        for i in range(y.size):  # _rms(ec * d, scale) without the temporary
+            scale[i] = atol + rtol * np.abs(y_new[i])
+            e = ec * d[i] / scale[i]
+            s += e * e
+        error_norm = np.sqrt(s / y.size)
         if error_norm > 1:
             factor = max(MIN_FACTOR, safety * error_norm ** (-1.0 / (order + 1)))
             h_abs *= factor
@@ -252,19 +339,20 @@ def _dense_at(D, fs, st, t):
 
 
 @njit(cache=True)
-def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs):
+def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w, yq):
     """Budget terms at the four Lobatto nodes of the last step, and their integrals.
 
     ``nodes[0]`` holds the previous step end on entry; on exit ``nodes`` holds the
-    values at the four nodes and ``acc``/``acc_abs`` the integrals up to the step end.
+    values at the four nodes and ``acc``/``acc_abs`` the integrals up to the step end;
+    ``w`` and ``yq`` are work space.
     """
     t_old, t_new = fs[_T_OLD], fs[_T]
     h = t_new - t_old
     Q = _LOB_NODES.size
     for q in range(1, Q - 1):
-        yq = _dense_at(D, fs, st, t_old + h * _LOB_NODES[q])
-        nodes[q] = _rates(yq, kargs, rargs)
-    nodes[Q - 1] = _rates(y, kargs, rargs)
+        _dense_into(D, fs[_T], fs[_H], st[_ORDER], t_old + h * _LOB_NODES[q], yq)
+        _rates_into(yq, kargs, rargs, w, nodes[q])
+    _rates_into(y, kargs, rargs, w, nodes[Q - 1])
     for i in range(acc.size):
         s = sa = 0.0
         for q in range(Q):
@@ -403,12 +491,14 @@ def _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out, y_o
     Returns ``(code, k_out)`` with the codes :data:`OUTPUT`, :data:`STEADY`,
     :data:`FINISHED`, :data:`FAILED`, :data:`CROSSING`.
     """
+    w = np.empty((4, y.size // 2 + 1))  # work space of the kernels, reused every step
+    v = np.empty((9, y.size))  # work space of the steps and the quadrature
     while True:
         y_old[:] = y
-        if not _bdf_step(D, J, LU, piv, y, fs, st, kargs):
+        if not _bdf_step(D, J, LU, piv, y, fs, st, kargs, w, v):
             return FAILED, k_out
         nodes[0] = nodes[_LOB_NODES.size - 1]
-        _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs)
+        _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w, v[8])
         k_before = k_out
         k_out = _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
                          abs_out, rate_out, kargs, rargs)
