@@ -424,6 +424,22 @@ class ShearCell:
 
 
 @njit(cache=True)
+def _face_stencil(y, k, N, dz, u_top):
+    """``(velocity jump [1], spacing [m], phi_f, dphi/dz [m-1])`` at face k of the state y.
+
+    Face k has cell k - 1 below and cell k above. At a wall the velocity jump is taken
+    across the half cell to the wall velocity (0 at the bottom, ``u_top`` at the top) and
+    phi is the adjacent cell's, with zero gradient (the walls carry no species flux).
+    """
+    if k == 0:
+        return y[0], 0.5 * dz, y[1], 0.0
+    if k == N:
+        return u_top - y[2 * N - 2], 0.5 * dz, y[2 * N - 1], 0.0
+    return (y[2 * k] - y[2 * k - 2], dz, 0.5 * (y[2 * k + 1] + y[2 * k - 1]),
+            (y[2 * k + 1] - y[2 * k - 1]) / dz)
+
+
+@njit(cache=True)
 def _face_kernel(y, k_in, derivatives):
     """Face stresses, fluxes and (optionally) their derivatives, one loop over faces.
 
@@ -457,14 +473,7 @@ def _face_kernel(y, k_in, derivatives):
     dJ_dgd, dJ_dphi = np.zeros(nd), np.zeros(nd)
     u_top = 1.0 if velocity_top else y[2 * N - 2]
     for k in range(M):
-        if k == 0:
-            jump, spacing, pf, dp = y[0], 0.5 * dz, y[1], 0.0
-        elif k == N:
-            jump, spacing, pf, dp = u_top - y[2 * N - 2], 0.5 * dz, y[2 * N - 1], 0.0
-        else:
-            jump, spacing = y[2 * k] - y[2 * k - 2], dz
-            pf = 0.5 * (y[2 * k + 1] + y[2 * k - 1])
-            dp = (y[2 * k + 1] - y[2 * k - 1]) / dz
+        jump, spacing, pf, dp = _face_stencil(y, k, N, dz, u_top)
         du[k] = jump * u0
         g = du[k] / spacing
         phif[k] = pf
@@ -533,17 +542,9 @@ def _stress_flux_kernel(y, k_in, tau, du, seg, dif):
     fc = k_in.friction
     vcode, vconst = k_in.velocity_code, k_in.velocity_constants
     dcode, dconst = k_in.diffusivity_code, k_in.diffusivity_constants
-    R_mu = 1.0 / (1.0 - chi)
     u_top = 1.0 if velocity_top else y[2 * N - 2]
     for k in range(N + 1):
-        if k == 0:
-            jump, spacing, pf, dp = y[0], 0.5 * dz, y[1], 0.0
-        elif k == N:
-            jump, spacing, pf, dp = u_top - y[2 * N - 2], 0.5 * dz, y[2 * N - 1], 0.0
-        else:
-            jump, spacing = y[2 * k] - y[2 * k - 2], dz
-            pf = 0.5 * (y[2 * k + 1] + y[2 * k - 1])
-            dp = (y[2 * k + 1] - y[2 * k - 1]) / dz
+        jump, spacing, pf, dp = _face_stencil(y, k, N, dz, u_top)
         du[k] = jump * u0
         g = du[k] / spacing
         seg[k] = 0.0
@@ -551,14 +552,13 @@ def _stress_flux_kernel(y, k_in, tau, du, seg, dif):
         if k == N and not velocity_top:
             tau[k] = k_in.stress_top
             continue
-        dbar = d_l * (1.0 - (1.0 - 1.0 / R) * pf)
-        I = abs(g) * dbar / sqrt_p_rho[k]
+        dbar = mean_diameter_law(pf, d_l, R)
+        I = inertial_number_law(g, dbar, sqrt_p_rho[k])
         ie = math.sqrt(I * I + i_reg * i_reg)
         sgn = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
         mu = friction_scalar(ie, *fc)
         odd = sgn * I / ie if ie > 0.0 else sgn
-        pref = (1.0 - chi * pf) * R_mu
-        tau[k] = pref * mu * p[k] * odd
+        tau[k] = bidisperse_friction_law(mu, pf, chi) * p[k] * odd
         if k != 0 and k != N:
             fv = evaluate_law(0, vcode, g, pf, p[k], vconst)[0]
             Dv = evaluate_law(1, dcode, g, pf, p[k], dconst)[0]
