@@ -377,3 +377,29 @@ def test_cli_failure_exits_1(tmp_path, capsys, monkeypatch):
 
 def test_types_are_distinct():
     assert len({TYPE_WALL, TYPE_PLATE, TYPE_SMALL, TYPE_LARGE}) == 4
+
+
+def test_smoke_dumps_become_fields_that_segen_budget_takes(smoke_run, tmp_path, capsys):
+    """The chain a user runs: LAMMPS dumps -> ``segen coarse-grain`` -> ``segen budget``."""
+    import xarray as xr
+
+    cfg, out, res = smoke_run
+    n = cell_numbers(cfg)
+    fields = tmp_path / "fields.nc"
+    assert main(["coarse-grain", str(out / "dumps" / "particles.dump"), "-o", str(fields)]) == 0
+    capsys.readouterr()
+    with xr.open_dataset(fields) as ds:
+        for name in ("phi_s", "u", "w", "p", "q_s_z", "solids_fraction"):
+            assert name in ds, name
+        assert ds["z"].attrs["units"] == "m" and ds["p"].attrs["units"] == "Pa"
+        # the small grains' share of the solid volume, from the fields, is the dump's
+        phi_s, Phi = ds["phi_s"].values, ds["solids_fraction"].values
+        z = ds["z"].values
+        axis = list(ds["phi_s"].dims).index("z")
+        share = np.trapezoid(phi_s * Phi, z, axis=axis) / np.trapezoid(Phi, z, axis=axis)
+        v_small = n.n_small * n.d_small**3
+        assert np.allclose(share, v_small / (v_small + n.n_large), rtol=1e-6)
+    assert main(["budget", str(fields), "--json"]) == 0
+    terms = json.loads(capsys.readouterr().out)
+    for key in ("E_gp", "E_k", "Psi_c", "Psi_gps", "Psi_gpd", "Psi_mu"):
+        assert key in terms and np.all(np.isfinite(terms[key])), key
