@@ -10,8 +10,8 @@ import sympy as sp
 import xarray as xr
 
 import manufactured as M
-from segen.budget import ENERGIES, TERMS, budget, summary
 from segen.energetics import RATES
+from segen.field_budget import ENERGIES, TERMS, budget, summary
 from segen.parameters import Parameters, paper_parameters
 from segen.simulation import simulate
 
@@ -311,20 +311,19 @@ def test_finite_volume_2d_with_closed_walls():
         assert 0.9 < M.orders(errs[k])[-1] < 1.1, (k, errs[k])
 
 
-def test_segen_budget_is_callable_whatever_was_imported():
-    """``segen.budget`` may be bound to the module (once imported) or to the function
-    (the package's lazy export): both calls give the same terms."""
+def test_segen_budget_is_the_function_whatever_was_imported():
+    """``segen.budget`` is the function of :mod:`segen.field_budget`, also after the
+    module has been imported (no submodule shares its name)."""
     import segen
-    import segen.budget as module
+    import segen.field_budget as module
 
+    assert segen.budget is module.budget
     ds = M.dataset(M.flow_2d(), 16)
-    a, b = module(ds, "s"), module.budget(ds, "s")
-    assert float(a.Psi_mu) == float(b.Psi_mu)
-    assert float(segen.budget(ds).Psi_mu) == float(b.Psi_mu)
+    assert float(segen.budget(ds).Psi_mu) == float(module.budget(ds, "s").Psi_mu)
 
 
 def test_time_chunks_give_the_same_result(unsteady, monkeypatch):
-    import segen.budget as module
+    import segen.field_budget as module
 
     ds = M.dataset(unsteady, 16, times=0.037 + np.arange(5) * 1e-3)
     whole = budget(ds, "both")

@@ -302,7 +302,7 @@ def test_example_runs_and_draws_its_figure(tmp_path):
 
 
 def test_netcdf3_files_and_datetime_times(tmp_path):
-    from segen.budget import budget
+    from segen.field_budget import budget
 
     ds = profile()
     ds.to_netcdf(tmp_path / "p3.nc", engine="scipy")  # netCDF-3 classic

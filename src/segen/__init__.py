@@ -40,7 +40,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "save": ("segen.io", "save"),
     "open": ("segen.io", "load"),
     "summary_of": ("segen.io", "summary_of"),
-    "budget": ("segen.budget", "budget"),
+    "budget": ("segen.field_budget", "budget"),
     "InputError": ("segen.errors", "InputError"),
 }
 

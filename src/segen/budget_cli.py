@@ -1,6 +1,6 @@
 """``segen budget``: the energy budgets of a flow-field file, for the command line.
 
-Thin: parse, call :func:`segen.budget.budget`, write. Imported by :mod:`segen.cli` when
+Thin: parse, call :func:`segen.field_budget.budget`, write. Imported by :mod:`segen.cli` when
 the parser is built, so it imports nothing heavy at module level.
 """
 
@@ -44,7 +44,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate, print and write; bad input raises :class:`segen.errors.InputError`."""
-    from .budget import budget, format_table, summary
+    from .field_budget import budget, format_table, summary
     from .io import save
 
     result = budget(args.fields, species=args.species)

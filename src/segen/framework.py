@@ -6,7 +6,7 @@ rectilinear grid, this module evaluates the terms of the paper's eqs. ``Egp`` an
 ``Omega`` spanned by the grid, with ``z`` the last axis, pointing up. Names and signs
 are those of :data:`segen.budgets.FIELD_BUDGETS`; for fields in a file (time series,
 periodic directions, closures computed by segen, measured fluxes) use
-:func:`segen.budget.budget` and ``segen budget`` (``docs/budget.md``):
+:func:`segen.budget` (:mod:`segen.field_budget`) and ``segen budget`` (``docs/budget.md``):
 
     dE_gp/dt = Sigma_gp + Psi_c + Psi_gps - Psi_gpd
     dE_k/dt  = Sigma_k + Psi_ks - Psi_kd - Psi_c - Psi_mu

@@ -460,7 +460,7 @@ def compare_run(
     bud_paper = gp_budget_of_fields(ds, paper_c)
     # segen budget (docs/budget.md) on the DEM fields: its terms with segen's (the
     # paper's) closures and the measured conversion; the closure test on its numbers
-    from ..budget import budget as segen_budget
+    from ..field_budget import budget as segen_budget
 
     sb = segen_budget(ds, species="s")
     sbv = {k: np.asarray(sb[k].values, dtype=float) for k in (

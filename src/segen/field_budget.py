@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
-import types
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -562,19 +560,3 @@ def format_table(result: xr.Dataset) -> str:
     lines.append("fluxes positive upward; " + str(result.attrs["discretisation"]))
     return "\n".join(lines)
 
-
-class _CallableModule(types.ModuleType):
-    """This module, callable as :func:`budget`.
-
-    The package exports the function lazily under the module's own name,
-    ``segen.budget``; once anything imports the submodule, Python binds that name to
-    the module instead. Calling the module calls the function, so ``segen.budget(ds)``
-    works in either case, whatever was imported first.
-    """
-
-    def __call__(self, source: xr.Dataset | str | os.PathLike[str],
-                 species: str = "s") -> xr.Dataset:
-        return budget(source, species)
-
-
-sys.modules[__name__].__class__ = _CallableModule
