@@ -129,8 +129,9 @@ def _build_parser() -> _Parser:
     run.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     paper = sub.add_parser("paper", help="reproduce the paper's study (18 runs, figures, report)")
     paper.add_argument("-o", "--output", type=Path, default=Path("results"))
-    paper.add_argument("--cells", type=_int, help="override the study resolution: "
-                       + option_help("n_cells"))
+    paper.add_argument("--cells", type=_int, help="override the study's resolution "
+                       "(default: the study file's, 400 cells for the paper); "
+                       + option_help("n_cells", with_default=False))
     paper.add_argument("--jobs", type=int, help="parallel workers (default: number of cores)")
     paper.add_argument("--dask", help="run on a Dask scheduler at this address ('local' "
                        "starts a local cluster)")

@@ -61,18 +61,21 @@ def _range_text(meta: Mapping[str, Any]) -> str:
     return f"[{lo}, {hi}]" + (" or None" if meta["optional"] else "")
 
 
-def option_help(name: str) -> str:
+def option_help(name: str, with_default: bool = True) -> str:
     """One line for a flag's help: meaning, unit and range of a :class:`RunOptions` field.
 
     Parameters
     ----------
     name : str
         A field of :class:`RunOptions`.
+    with_default : bool
+        Append ``(default ...)``: False where the caller's default is another one (a
+        study's resolution comes from its file).
     """
     meta = _FIELDS[name].metadata
     unit = "" if meta["units"] in ("", "1") else f" [{meta['units']}]"
-    default = _FIELDS[name].default
-    return f"{meta['long_name']}{unit}, {_range_text(meta)} (default {default!r})"
+    text = f"{meta['long_name']}{unit}, {_range_text(meta)}"
+    return f"{text} (default {_FIELDS[name].default!r})" if with_default else text
 
 
 def _check_number(cls: str, name: str, value: Any, meta: Mapping[str, Any]) -> None:
