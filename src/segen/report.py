@@ -10,7 +10,6 @@ with its parameters by its identity (``run_id``), never by parameter values.
 
 from __future__ import annotations
 
-import html
 import json
 import os
 import platform
@@ -22,6 +21,7 @@ import xarray as xr
 
 from .fits import PowerLawFit, study_fits
 from .io import atomic_write_text, load
+from .markdown import markdown_to_html
 from .rheology import regularisation_constants
 from .steady import steady_state
 from .study import RunSpec, Study, StudyResult
@@ -488,57 +488,7 @@ def write_report(result: StudyResult) -> dict[str, Any]:
         md += [f"**Not included**: {result.failure_message()}", ""]
     text = "\n".join(md) + "\n"
     atomic_write_text(out / "report.md", text)
-    atomic_write_text(out / "report.html", _html(text, study.name))
+    atomic_write_text(out / "report.html", markdown_to_html(text, study.name))
     return {"fits": fits, "resolution": res, "exact": exact, "figures": figs,
             "report": out / "report.md"}
 
-
-def _html(markdown: str, title: str) -> str:
-    """A small Markdown-to-HTML rendering (headings, tables, lists, images, paragraphs)."""
-    import re
-
-    def inline(s: str) -> str:
-        s = html.escape(s)
-        s = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", s)
-        s = re.sub(r"`(.+?)`", r"<code>\1</code>", s)
-        return s
-
-    out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
-           "<style>body{font-family:sans-serif;max-width:70em;margin:auto;padding:1em}"
-           "table{border-collapse:collapse;font-size:90%}td,th{border:1px solid #bbb;"
-           "padding:2px 6px}img{max-width:100%}</style></head><body>"]
-    lines = markdown.splitlines()
-    i = 0
-    while i < len(lines):
-        ln = lines[i]
-        if ln.startswith("|"):
-            rows = []
-            while i < len(lines) and lines[i].startswith("|"):
-                if not set(lines[i]) <= set("|-"):
-                    rows.append([c.strip() for c in lines[i].strip("|").split("|")])
-                i += 1
-            out.append("<table><tr>" + "".join(f"<th>{inline(c)}</th>" for c in rows[0]) + "</tr>")
-            for r in rows[1:]:
-                out.append("<tr>" + "".join(f"<td>{inline(c)}</td>" for c in r) + "</tr>")
-            out.append("</table>")
-            continue
-        m = re.match(r"^(#+) (.*)", ln)
-        img = re.match(r"^!\[(.*)\]\((.*)\)$", ln)
-        if m:
-            k = len(m.group(1))
-            out.append(f"<h{k}>{inline(m.group(2))}</h{k}>")
-        elif img:
-            alt, src = html.escape(img.group(1)), html.escape(img.group(2))
-            out.append(f"<p><img alt='{alt}' src='{src}'></p>")
-        elif ln.startswith("- "):
-            out.append("<ul>")
-            while i < len(lines) and lines[i].startswith("- "):
-                out.append(f"<li>{inline(lines[i][2:])}</li>")
-                i += 1
-            out.append("</ul>")
-            continue
-        elif ln.strip():
-            out.append(f"<p>{inline(ln)}</p>")
-        i += 1
-    out.append("</body></html>")
-    return "\n".join(out)

@@ -31,11 +31,9 @@ and the convection ``Psi_c = rho g int Phi phi_s w dz``, whose sum must equal
 
 from __future__ import annotations
 
-import html
 import json
 import logging
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +45,7 @@ from numpy.typing import NDArray
 from scipy.integrate import trapezoid
 
 from ..errors import InputError
+from ..markdown import markdown_to_html
 from .closures import PAPER_CLOSURES, PAPER_FRICTION, MeasuredClosures, measure_closures
 
 __all__ = [
@@ -312,59 +311,6 @@ def _continuum(prm: Any, n_cells: int, max_wall_time: float) -> xr.Dataset:
 
 
 # --- figures and report ---------------------------------------------------------------
-def _md_to_html(text: str, title: str) -> str:
-    """A small Markdown subset (headings, lists, tables, images, paragraphs) as HTML."""
-    def inline(s: str) -> str:
-        s = html.escape(s)
-        s = re.sub(r"`([^`]+)`", r"<code>\1</code>", s)
-        return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", s)
-
-    out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
-           "</title><style>body{font-family:sans-serif;max-width:60em;margin:auto}"
-           "table{border-collapse:collapse}td,th{border:1px solid #999;padding:2px 6px}"
-           "img{max-width:100%}</style></head><body>"]
-    lines = text.splitlines()
-    i = 0
-    while i < len(lines):
-        ln = lines[i]
-        if ln.startswith("#"):
-            k = len(ln) - len(ln.lstrip("#"))
-            out.append(f"<h{k}>{inline(ln[k:].strip())}</h{k}>")
-        elif ln.startswith("|"):
-            rows = []
-            while i < len(lines) and lines[i].startswith("|"):
-                if not re.match(r"^\|[\s:|-]+\|$", lines[i]):
-                    rows.append([c.strip() for c in lines[i].strip("|").split("|")])
-                i += 1
-            out.append("<table>")
-            for r, cells in enumerate(rows):
-                tag = "th" if r == 0 else "td"
-                out.append("<tr>" + "".join(f"<{tag}>{inline(c)}</{tag}>" for c in cells)
-                           + "</tr>")
-            out.append("</table>")
-            continue
-        elif ln.startswith("- "):
-            out.append("<ul>")
-            while i < len(lines) and lines[i].startswith("- "):
-                out.append(f"<li>{inline(lines[i][2:])}</li>")
-                i += 1
-            out.append("</ul>")
-            continue
-        elif m := re.match(r"!\[([^\]]*)\]\(([^)]+)\)", ln):
-            out.append(f"<p><img alt='{html.escape(m.group(1))}' "
-                       f"src='{html.escape(m.group(2))}'></p>")
-        elif ln.strip():
-            para = [ln]
-            while i + 1 < len(lines) and lines[i + 1].strip() and not re.match(
-                    r"^(#|\||- |!\[)", lines[i + 1]):
-                i += 1
-                para.append(lines[i])
-            out.append(f"<p>{inline(' '.join(para))}</p>")
-        i += 1
-    out.append("</body></html>")
-    return "\n".join(out)
-
-
 def _fmt(v: Any, spec: str = ".3g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "n/a"
@@ -585,7 +531,8 @@ def compare_run(
                     measured, bud, bud_paper, e_scale, r_scale)
     text = _report_text(result, cell, measured, figs)
     atomic_write_text(out / "report.md", text)
-    atomic_write_text(out / "report.html", _md_to_html(text, f"DEM comparison: {run_dir.name}"))
+    title = f"DEM comparison: {run_dir.name}"
+    atomic_write_text(out / "report.html", markdown_to_html(text, title))
     atomic_write_text(out / "compare.json", json.dumps(result, indent=2, default=_json))
     for name, cds in runs.items():
         save(cds, out / f"continuum_{name.split()[0]}.nc")
