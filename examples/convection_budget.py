@@ -96,8 +96,8 @@ def figure(ds: xr.Dataset, terms: xr.Dataset, path: Path) -> None:
                color="white", scale=0.25, width=0.003)
     units = terms["Psi_c"].attrs["units"]
     fig.suptitle(
-        f"per metre of y: small grains Psi_c = {float(s.Psi_c):.3g}, "
-        f"Psi_gps - Psi_gpd = {float(s.Psi_gps - s.Psi_gpd):.3g}; "
+        f"per metre of y: small grains Psi_c = {float(s.Psi_c):.3g} {units}, "
+        f"Psi_gps - Psi_gpd = {float(s.Psi_gps - s.Psi_gpd):.3g} {units}; "
         f"mixture Psi_mu = {float(mix.Psi_mu):.3g} {units}", fontsize=11)
     fig.savefig(path, dpi=110)
     plt.close(fig)
