@@ -27,7 +27,6 @@ import json
 import math
 import os
 import sys
-import tomllib
 import warnings
 from collections.abc import Sequence
 from dataclasses import fields
@@ -37,6 +36,7 @@ from typing import Any, NoReturn
 from .errors import InputError
 from .options import INITIAL_STATES, RunOptions, option_help
 from .parameters import REGULARISATIONS, Parameters, describe, paper_parameters
+from .tomlfile import read_toml
 
 __all__ = ["main", "run_config", "RUN_KEYS"]
 
@@ -160,16 +160,6 @@ def _build_parser() -> _Parser:
     return parser
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"config file {str(path)!r} not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"config file {str(path)!r} is not valid TOML: {e}") from None
-
-
 def run_config(
     config: dict[str, Any], overrides: dict[str, Any]
 ) -> tuple[Parameters, RunOptions]:
@@ -243,7 +233,7 @@ def _profile_file(spec: str) -> Any:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .simulation import run_summary, simulate
 
-    config = _read_toml(args.config) if args.config else {}
+    config = read_toml(args.config, "config file") if args.config else {}
     overrides = {k: getattr(args, k) for k in (*_PARAMETER_FLAGS, *RUN_KEYS)}
     prm, options = run_config(config, overrides)
     bar = None

@@ -35,7 +35,6 @@ import json
 import logging
 import math
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -46,6 +45,7 @@ from numpy.typing import NDArray
 
 from .errors import InputError
 from .parameters import Parameters, paper_parameters
+from .tomlfile import read_toml
 
 if TYPE_CHECKING:  # xarray is imported by regime_map only (start-up time)
     import xarray as xr
@@ -636,13 +636,7 @@ def load_map_spec(path: str | Path | None, axis_flags: Sequence[str] = (),
     """
     data: dict[str, Any] = {}
     if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise InputError(f"map file {str(path)!r} not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(f"map file {str(path)!r} is not valid TOML: {e}") from None
+        data = read_toml(path, "map file")
     unknown = set(data) - {"map", "base", "axes"}
     if unknown:
         raise InputError(f"map file: unknown table(s) {', '.join(sorted(unknown))} "

@@ -39,7 +39,6 @@ import json
 import logging
 import math
 import os
-import tomllib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib import resources
@@ -50,6 +49,7 @@ from .errors import InputError
 from .io import atomic_write_text, load, parameters_of, summary_of
 from .options import RunOptions, RunSummary
 from .parameters import Parameters
+from .tomlfile import read_toml
 
 __all__ = [
     "Study",
@@ -194,13 +194,7 @@ def load_study(path: str | os.PathLike[str]) -> Study:
         With a message naming the offending table or key.
     """
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"study file {str(path)!r} not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"study file {str(path)!r} is not valid TOML: {e}") from None
+    doc = read_toml(path, "study file")
     unknown = set(doc) - {"study", "base", "grid"}
     if unknown:
         raise InputError(f"study file: unknown table(s) {', '.join(sorted(unknown))}")

@@ -15,12 +15,12 @@ these three scales (143 um glass by default, the paper's grains) for converting 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
+from ..tomlfile import read_toml
 
 __all__ = ["DemConfig", "CellNumbers", "cell_numbers", "load_config", "config_from_dict",
            "TABLES"]
@@ -249,15 +249,7 @@ def load_config(path: str | Path) -> DemConfig:
         If the file is missing, is not valid TOML, or holds a bad value.
     """
     p = Path(path)
-    try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(f"DEM config file {str(p)!r} not found") from None
-    except IsADirectoryError:
-        raise InputError(f"DEM config {str(p)!r} is a directory, not a TOML file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"DEM config file {str(p)!r} is not valid TOML: {e}") from None
+    data = read_toml(p, "DEM config file")
     return config_from_dict(data)
 
 
