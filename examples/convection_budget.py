@@ -113,7 +113,7 @@ def main(out: Path) -> Path:
                         "-o", str(out / "terms.nc")])
     if status != 0:
         raise SystemExit(status)
-    with xr.open_dataset(out / "terms.nc", engine="h5netcdf") as t:
+    with xr.open_dataset(out / "terms.nc") as t:
         terms = t.load()
     png = out / "convection_budget.png"
     figure(ds, terms, png)

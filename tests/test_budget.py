@@ -264,7 +264,7 @@ def test_netcdf_output_round_trips(tmp_path):
 
     r = budget(M.dataset(M.flow_2d(), 16), "both")
     save(r, tmp_path / "t.nc")
-    back = xr.open_dataset(tmp_path / "t.nc", engine="h5netcdf").load()
+    back = xr.open_dataset(tmp_path / "t.nc").load()
     assert back["Psi_mu"].attrs["units"] == "W m-1"
     assert back["Psi_mu_density"].attrs["units"] == "W m-3"
     assert np.array_equal(back["Psi_mu"].values, r["Psi_mu"].values)

@@ -46,7 +46,7 @@ def test_table_json_and_output(tmp_path, capsys):
     assert s["Psi_mu"]["s"] + s["Psi_mu"]["l"] == pytest.approx(s["Psi_mu"]["mixture"],
                                                                 rel=1e-13)
     assert s["units"]["Psi_mu"] == "W m-2" and s["units"]["E_k"] == "J m-2"
-    out = xr.open_dataset(tmp_path / "t.nc", engine="h5netcdf").load()
+    out = xr.open_dataset(tmp_path / "t.nc").load()
     assert out.attrs["Conventions"] == "CF-1.8"
     assert out["Psi_mu_density"].dims == ("species", "z")
     # simple shear: the dissipation density is mu p du/dz with mu from the closures > 0
@@ -296,7 +296,7 @@ def test_example_runs_and_draws_its_figure(tmp_path):
     spec.loader.exec_module(mod)
     png = mod.main(tmp_path)
     assert png.stat().st_size > 20_000
-    t = xr.open_dataset(tmp_path / "terms.nc", engine="h5netcdf").load()
+    t = xr.open_dataset(tmp_path / "terms.nc").load()
     # the roll lifts the small grains where they are abundant: Psi_c > 0 for them
     assert float(t.Psi_c.sel(species="s")) > 0 > float(t.Psi_c.sel(species="l"))
 

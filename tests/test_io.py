@@ -47,3 +47,29 @@ def test_failed_save_leaves_nothing(tmp_path):
     with pytest.raises(ValueError):
         save(ds, tmp_path / "bad.nc")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_runs_are_classic_netcdf_and_netcdf4_files_still_read(tmp_path):
+    from segen.errors import InputError
+    from segen.io import netcdf_engine
+
+    ds = cached_run(0.8, 2.5, 50, rtol=1e-5)
+    path = save(ds, tmp_path / "run.nc")
+    assert path.read_bytes()[:4] == b"CDF\x02"  # classic netCDF, 64-bit offsets
+    assert netcdf_engine(path) == "scipy"
+    # a run written as netCDF-4 (by earlier releases, or another tool) reads back equal
+    old = ds.copy()
+    old.attrs = {k: json.dumps(v) if isinstance(v, (dict, list, bool)) or v is None else v
+                 for k, v in ds.attrs.items()}
+    old.to_netcdf(tmp_path / "old.nc", engine="h5netcdf")
+    assert netcdf_engine(tmp_path / "old.nc") == "h5netcdf"
+    new, back = load(path), load(tmp_path / "old.nc")
+    for name in ds.variables:
+        np.testing.assert_array_equal(new[name].values, ds[name].values)
+        np.testing.assert_array_equal(back[name].values, ds[name].values)
+        assert new[name].attrs["units"] == ds[name].attrs["units"]
+    (tmp_path / "text.nc").write_text("CDF but not really\n")
+    with pytest.raises(InputError, match="not a readable netCDF file"):
+        netcdf_engine(tmp_path / "text.nc")
+    with pytest.raises(InputError, match="cannot read"):
+        netcdf_engine(tmp_path / "missing.nc")

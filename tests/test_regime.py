@@ -187,7 +187,7 @@ def test_dataset_and_netcdf_round_trip(tmp_path):
     assert float(ds["Ri"].sel(mu0=1.2, size_ratio=1.25, phi_mean=0.3)) == pytest.approx(
         steady_state(p).Ri, rel=1e-7)
     save(ds, tmp_path / "map.nc")
-    with xr.open_dataset(tmp_path / "map.nc", engine="h5netcdf") as back:
+    with xr.open_dataset(tmp_path / "map.nc") as back:
         np.testing.assert_array_equal(back["M"].values, ds["M"].values)
         assert json.loads(back.attrs["axes"])["phi_mean"] == [0.3, 0.5]
 

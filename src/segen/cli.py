@@ -329,7 +329,7 @@ def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
     except StudyLocked as e:
         print(f"segen: {e}", file=sys.stderr)
         return 1
-    report = write_report(result)["report"] if result.rows else None
+    report = write_report(result, jobs=args.jobs)["report"] if result.rows else None
     print(f"{study.name}: {len(result.rows)} runs (+{len(result.check_rows)} resolution "
           f"checks) in {result.elapsed_s:.1f} s; report: {report or 'none (no finished run)'}")
     result.raise_for_failures()

@@ -30,6 +30,7 @@ import xarray as xr
 from numpy.typing import NDArray
 
 from .errors import InputError
+from .io import netcdf_engine
 from .parameters import Material, Parameters
 
 __all__ = ["FieldData", "SCHEMA", "ATTRIBUTES", "open_fields", "validate", "from_run",
@@ -171,22 +172,22 @@ class FieldData:
 def open_fields(source: xr.Dataset | str | os.PathLike[str]) -> xr.Dataset:
     """The Dataset itself, or a netCDF file read fully into memory.
 
-    netCDF-4/HDF5 files are read with h5netcdf, netCDF-3 files with scipy. A missing
-    or unreadable file raises :class:`~segen.errors.InputError`.
+    netCDF-4/HDF5 files are read with h5netcdf, classic netCDF files with scipy (the
+    format told by :func:`segen.io.netcdf_engine`). A missing or unreadable file
+    raises :class:`~segen.errors.InputError`.
     """
     if isinstance(source, xr.Dataset):
         return source
     path = Path(source)
     if not path.is_file():
         raise InputError(f"{str(path)!r}: no such file")
-    errors = []
-    for engine in ("h5netcdf", "scipy"):
-        try:
-            with xr.open_dataset(path, engine=engine, decode_timedelta=True) as ds:
-                return ds.load()
-        except Exception as e:  # noqa: BLE001 - try the next engine, report both
-            errors.append(f"{engine}: {type(e).__name__}")
-    raise InputError(f"{str(path)!r}: not a readable netCDF file ({'; '.join(errors)})")
+    engine = netcdf_engine(path)
+    try:
+        with xr.open_dataset(path, engine=engine, decode_timedelta=True) as ds:
+            return ds.load()
+    except Exception as e:  # noqa: BLE001 - any reader failure is a bad input file
+        raise InputError(f"{str(path)!r}: not a readable netCDF file ({engine}: "
+                         f"{type(e).__name__})") from None
 
 
 # --- validation -----------------------------------------------------------------------

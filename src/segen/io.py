@@ -6,6 +6,14 @@ parameters are stored as exact JSON in the attribute ``parameters``, so
 :func:`load` followed by :func:`parameters_of` rebuilds equal parameters.
 Files are written atomically (a temporary file renamed into place), so an
 interrupted write never leaves a truncated result behind.
+
+Files are written as classic netCDF (the 64-bit-offset format, through scipy): every
+variable segen writes is float64 or a short integer, which the classic format holds
+exactly, and scipy writes such a file about 7 times and reads it about 25 times faster
+than the HDF5-based netCDF-4 (h5netcdf), whose cost per variable dominated a study's
+file handling (0.2 - 0.4 s per run file of 46 variables). Reading detects the format
+from the file's first bytes, so netCDF-4/HDF5 files (earlier segen releases, other
+solvers, experiments) are read as before.
 """
 
 from __future__ import annotations
@@ -22,7 +30,42 @@ import xarray as xr
 from .errors import InputError
 from .parameters import Parameters
 
-__all__ = ["save", "load", "parameters_of", "summary_of", "atomic_write_text"]
+__all__ = ["save", "load", "parameters_of", "summary_of", "atomic_write_text", "netcdf_engine"]
+
+#: The engine and format :func:`save` writes with (classic netCDF, 64-bit offsets).
+WRITE_ENGINE = "scipy"
+WRITE_FORMAT = "NETCDF3_64BIT"
+
+
+def netcdf_engine(path: str | os.PathLike[str]) -> str:
+    """The xarray engine that reads a netCDF file, from its first bytes.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A file.
+
+    Returns
+    -------
+    str
+        ``"scipy"`` for classic netCDF (``CDF`` followed by the format byte),
+        ``"h5netcdf"`` for netCDF-4 (an HDF5 file).
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read or is neither.
+    """
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except OSError as e:
+        raise InputError(f"{str(path)!r}: cannot read ({e.strerror or e})") from None
+    if head[:3] == b"CDF" and head[3:4] in (b"\x01", b"\x02", b"\x05"):
+        return "scipy"
+    if head == b"\x89HDF\r\n\x1a\n":
+        return "h5netcdf"
+    raise InputError(f"{str(path)!r}: not a readable netCDF file (neither classic netCDF nor HDF5)")
 
 
 def _clean_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
@@ -41,7 +84,7 @@ def _clean_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
 
 
 def save(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
-    """Write a run to netCDF (h5netcdf engine) atomically.
+    """Write a run to classic netCDF (64-bit offset, :data:`WRITE_FORMAT`) atomically.
 
     Parameters
     ----------
@@ -65,7 +108,7 @@ def save(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        out.to_netcdf(tmp, engine="h5netcdf")
+        out.to_netcdf(tmp, engine=WRITE_ENGINE, format=WRITE_FORMAT)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -79,7 +122,7 @@ def load(path: str | os.PathLike[str]) -> xr.Dataset:
     Parameters
     ----------
     path : str or path-like
-        A netCDF file.
+        A netCDF file, classic or netCDF-4 (:func:`netcdf_engine`).
 
     Returns
     -------
@@ -87,7 +130,7 @@ def load(path: str | os.PathLike[str]) -> xr.Dataset:
         The run, with its attributes as written (``parameters`` and ``summary`` as
         JSON text: read them with :func:`parameters_of` and :func:`summary_of`).
     """
-    with xr.open_dataset(path, engine="h5netcdf") as ds:
+    with xr.open_dataset(path, engine=netcdf_engine(path)) as ds:
         return ds.load()
 
 

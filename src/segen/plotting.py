@@ -14,7 +14,9 @@ and PDF canvases.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -37,6 +39,8 @@ __all__ = [
     "scaling_figure",
     "resolution_figure",
     "save_figure",
+    "save_figures",
+    "FigureTask",
     "GPE_DISPLAY_SCALE",
 ]
 
@@ -483,5 +487,72 @@ def save_figure(fig: Figure, stem: str | os.PathLike[str]) -> list[Path]:
     stem.parent.mkdir(parents=True, exist_ok=True)
     paths = [stem.with_name(stem.name + ".png"), stem.with_name(stem.name + ".pdf")]
     fig.savefig(paths[0], dpi=150)
-    fig.savefig(paths[1])
+    # The PDF keeps the layout the PNG worked out: the constrained layout is about a
+    # third of the time of drawing a figure, and the same in inches at either dpi.
+    engine = fig.get_layout_engine()
+    fig.set_layout_engine("none")
+    try:
+        fig.savefig(paths[1])
+    finally:
+        fig.set_layout_engine(engine)
     return paths
+
+
+@dataclass(frozen=True)
+class FigureTask:
+    """One figure to draw and write: ``save_figure(make(*args, **kwargs), stem)``.
+
+    ``make`` is a module-level function (one of this module's figure functions), so
+    the task can be sent to another process.
+    """
+
+    make: Callable[..., Figure]
+    stem: Path
+    args: tuple[Any, ...] = ()
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def run(self) -> list[Path]:
+        """Draw the figure and write its PNG and PDF (:func:`save_figure`)."""
+        return save_figure(self.make(*self.args, **self.kwargs), self.stem)
+
+
+def _run_task(task: FigureTask) -> list[Path]:
+    return task.run()
+
+
+def save_figures(tasks: Sequence[FigureTask], jobs: int = 1) -> list[list[Path]]:
+    """Draw and write several figures, over ``jobs`` processes forked from this one.
+
+    Drawing is matplotlib's pure-Python layout and text work, about 1.3 - 1.7 s per
+    figure of the paper study (PNG and PDF, constrained layout); the figures are
+    independent, so they are drawn in parallel. The processes are forked, inheriting
+    the imported plotting modules (a fresh interpreter would spend about 2 s importing
+    them); where fork is not the platform's safe choice (anything but Linux), or with
+    ``jobs = 1``, the figures are drawn here, one after the other.
+
+    Parameters
+    ----------
+    tasks : sequence of FigureTask
+        The figures, longest first for the best balance.
+    jobs : int
+        Processes to draw in (at most one per task).
+
+    Returns
+    -------
+    list of list of pathlib.Path
+        The paths written, per task, in the order of ``tasks``.
+
+    Raises
+    ------
+    Exception
+        What drawing a figure raised; the other figures are still finished first.
+    """
+    jobs = max(1, min(int(jobs), len(tasks)))
+    if jobs == 1 or not sys.platform.startswith("linux"):
+        return [t.run() for t in tasks]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork")) as pool:
+        futures = [pool.submit(_run_task, t) for t in tasks]
+        return [f.result() for f in futures]

@@ -152,42 +152,44 @@ def _fit_text(f: PowerLawFit) -> str:
 
 def _figures(study: Study, rows: list[dict[str, Any]], res: list[dict[str, Any]],
              out: Path, fits: dict[str, PowerLawFit],
-             signs: dict[str, dict[str, Any]]) -> list[tuple[str, str]]:
-    """Make the figures; returns (stem relative to out, caption) pairs."""
+             signs: dict[str, dict[str, Any]], jobs: int) -> list[tuple[str, str]]:
+    """Make the figures (over ``jobs`` processes); returns (stem relative to out, caption)."""
     from .plotting import (
+        FigureTask,
         energetics_figure,
         resolution_figure,
-        save_figure,
+        save_figures,
         scaling_figure,
         space_time_figure,
     )
 
+    tasks: list[FigureTask] = []
     figs: list[tuple[str, str]] = []
-    fdir = out / "figures"
+
+    def add(stem: str, caption: str, make: Any, *args: Any, **kwargs: Any) -> None:
+        tasks.append(FigureTask(make, out / stem, args, kwargs))
+        figs.append((stem, caption))
+
     if study.kind == "paper":
         # The paper's figures show chosen runs: Fig. 1 mu0 = 0.5, R = 2.5; Fig. 2 mu0 = 0.8.
         fig1 = [r for r in rows if _near(r["mu0"], 0.5) and _near(r["size_ratio"], 2.5)]
         if fig1:
             ds = load(_file(out, fig1[0]))
-            save_figure(space_time_figure(ds), fdir / "fig1_space_time")
-            figs.append(("figures/fig1_space_time", _fig1_caption(ds, fig1[0])))
+            add("figures/fig1_space_time", _fig1_caption(ds, fig1[0]), space_time_figure, ds)
         fig2 = sorted((r for r in rows if _near(r["mu0"], 0.8)), key=lambda r: r["size_ratio"])
         if fig2:
-            save_figure(energetics_figure([load(_file(out, r)) for r in fig2]),
-                        fdir / "fig2_energetics")
-            figs.append(("figures/fig2_energetics",
-                         _fig2_caption([(r, signs[r["run_id"]]) for r in fig2])))
-    save_figure(scaling_figure(rows, ri_fit=fits.get("Ri_vs_Pe_sr")), fdir / "fig3_scaling")
+            add("figures/fig2_energetics",
+                _fig2_caption([(r, signs[r["run_id"]]) for r in fig2]),
+                energetics_figure, [load(_file(out, r)) for r in fig2])
     fitted = " with the fitted power law" if fits else " (too few runs for a fit)"
-    figs.append(("figures/fig3_scaling", _CAPTIONS["fig3"].format(fit=fitted)))
-    save_figure(scaling_figure(rows, ri_fit=fits.get("Ri_vs_Pe_sr_tangent"),
-                               pe_sr_key="Pe_sr_tangent"), fdir / "fig3_scaling_tangent")
-    figs.append(("figures/fig3_scaling_tangent", _CAPTIONS["fig3t"]))
+    add("figures/fig3_scaling", _CAPTIONS["fig3"].format(fit=fitted), scaling_figure, rows,
+        ri_fit=fits.get("Ri_vs_Pe_sr"))
+    add("figures/fig3_scaling_tangent", _CAPTIONS["fig3t"], scaling_figure, rows,
+        ri_fit=fits.get("Ri_vs_Pe_sr_tangent"), pe_sr_key="Pe_sr_tangent")
     if res:
-        save_figure(resolution_figure(res, threshold=RESOLUTION_TOL,
-                                      run_label=" / ".join(study.grid_keys) or "run"),
-                    fdir / "resolution")
-        figs.append(("figures/resolution", _CAPTIONS["resolution"]))
+        add("figures/resolution", _CAPTIONS["resolution"], resolution_figure, res,
+            threshold=RESOLUTION_TOL, run_label=" / ".join(study.grid_keys) or "run")
+    save_figures(tasks, jobs)
     return figs
 
 
@@ -377,7 +379,7 @@ def _paper_comparison(rows: list[dict[str, Any]], signs: dict[str, dict[str, Any
     return table
 
 
-def write_report(result: StudyResult) -> dict[str, Any]:
+def write_report(result: StudyResult, jobs: int | None = None) -> dict[str, Any]:
     """Write ``report.md``, ``report.html``, ``fits.json`` and the figures of a study.
 
     Parameters
@@ -385,6 +387,9 @@ def write_report(result: StudyResult) -> dict[str, Any]:
     result : StudyResult
         From :func:`segen.study.run_study`; the report goes into ``result.output``
         next to the run files it reads (``runs/<slug>.nc``).
+    jobs : int, optional
+        Processes to draw the figures in (default: the number of cores; 1 draws them
+        in this process), :func:`segen.plotting.save_figures`.
 
     Returns
     -------
@@ -401,7 +406,8 @@ def write_report(result: StudyResult) -> dict[str, Any]:
     # The sign statements of the paper comparison and Fig. 2 are measured on the runs.
     signs = ({r["run_id"]: _signs(load(_file(out, r))) for r in rows}
              if study.kind == "paper" else {})
-    figs = _figures(study, rows, res, out, fits, signs) if rows else []
+    jobs = jobs or os.cpu_count() or 1
+    figs = _figures(study, rows, res, out, fits, signs, jobs) if rows else []
     atomic_write_text(out / "fits.json", json.dumps({k: f.as_dict() for k, f in fits.items()},
                                                      indent=2))
     r0 = rows[0] if rows else {}

@@ -459,14 +459,16 @@ def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None 
     out = Path(output)
     start = time.perf_counter()
     with study_session(out / "runs"):  # one study per directory (docs/faults.md)
-        results = run_many(study.runs, out / "runs", jobs=jobs, dask=dask,
-                           desc=f"{study.name} runs", max_wall_time=max_wall_time)
-        left = None if max_wall_time is None else max_wall_time - (time.perf_counter() - start)
-        check_results = (
-            run_many(study.check_runs, out / "runs", jobs=jobs, dask=dask,
-                     desc="resolution check", max_wall_time=left)
-            if study.check_runs else []
-        )
+        # The runs and their resolution checks in one call: the workers start once (each
+        # start costs about a second of imports and loading the compiled code), and the
+        # longest runs, the checks at the finer grid, go first, keeping every core busy.
+        everything = run_many([*study.runs, *study.check_runs], out / "runs", jobs=jobs,
+                              dask=dask, max_wall_time=max_wall_time,
+                              desc=f"{study.name} runs"
+                              + (" + resolution checks" if study.check_runs else ""))
+    if len(everything) != len(study.runs) + len(study.check_runs):
+        raise RuntimeError("run_many returned fewer results than runs")  # never: one each
+    results, check_results = everything[:len(study.runs)], everything[len(study.runs):]
     rows = _identified([r for r in results if not r.get("failed")], study.runs)
     check_rows = _identified([r for r in check_results if not r.get("failed")],
                              study.check_runs)
