@@ -24,8 +24,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from .jit import jit
 
 __all__ = ["BandedBDF", "band_lu", "band_solve", "band_solve_inplace"]
 
@@ -44,7 +45,7 @@ _ERROR_CONST = _KAPPA * _GAMMA + 1.0 / np.arange(1, MAX_ORDER + 2)
 # --- banded linear algebra ----------------------------------------------------------
 
 
-@njit(cache=True)
+@jit
 def band_lu(jac_band: FloatArray, c: float, kl: int,
             ku: int) -> tuple[FloatArray, NDArray[np.int64]]:
     """LU factors of ``I - c J`` with partial pivoting (LAPACK ``gbtrf``, stored by column).
@@ -69,8 +70,23 @@ def band_lu(jac_band: FloatArray, c: float, kl: int,
         elimination and the solves traverse.
     """
     n = jac_band.shape[1]
+    ab = np.empty((n, 2 * kl + ku + 2))
+    piv = np.empty(n, dtype=np.int64)
+    band_lu_into(jac_band, c, kl, ku, ab, piv)
+    return ab, piv
+
+
+@jit
+def band_lu_into(jac_band: FloatArray, c: float, kl: int, ku: int, ab: FloatArray,
+                 piv: NDArray[np.int64]) -> None:
+    """:func:`band_lu` into given arrays ``ab`` (n, 2 kl + ku + 2) and ``piv`` (n,).
+
+    The compiled run loop factorises into the same arrays at every new step size
+    instead of allocating and copying them.
+    """
+    n = jac_band.shape[1]
     ld = 2 * kl + ku + 1
-    ab = np.zeros((n, ld + 1))
+    ab[:, :] = 0.0
     off = kl + ku  # slot of the diagonal
     for j in range(n):
         for r in range(kl + ku + 1):
@@ -78,7 +94,6 @@ def band_lu(jac_band: FloatArray, c: float, kl: int,
             if 0 <= i < n:
                 ab[j, kl + r] = -c * jac_band[r, j]
         ab[j, off] += 1.0
-    piv = np.empty(n, dtype=np.int64)
     for j in range(n):
         km = min(kl, n - 1 - j)
         # pivot: largest |A[j + i, j]|, i = 0 .. km
@@ -111,10 +126,9 @@ def band_lu(jac_band: FloatArray, c: float, kl: int,
                 base = off + j - col
                 for i in range(1, km + 1):
                     ab[col, base + i] -= ab[j, off + i] * u
-    return ab, piv
 
 
-@njit(cache=True)
+@jit
 def band_solve(ab: FloatArray, piv: NDArray[np.int64], b: FloatArray, kl: int,
                ku: int) -> FloatArray:
     """Solve ``(I - c J) x = b`` with the factors of :func:`band_lu`."""
@@ -123,7 +137,7 @@ def band_solve(ab: FloatArray, piv: NDArray[np.int64], b: FloatArray, kl: int,
     return x
 
 
-@njit(cache=True)
+@jit
 def band_solve_inplace(ab: FloatArray, piv: NDArray[np.int64], x: FloatArray, kl: int,
                        ku: int) -> None:
     """:func:`band_solve` overwriting the right-hand side ``x`` with the solution."""
@@ -151,7 +165,7 @@ def band_solve_inplace(ab: FloatArray, piv: NDArray[np.int64], x: FloatArray, kl
 # --- compiled bookkeeping of a step ---------------------------------------------------
 
 
-@njit(cache=True)
+@jit
 def _rms(x: FloatArray, scale: FloatArray) -> float:
     s = 0.0
     for i in range(x.size):
@@ -160,7 +174,7 @@ def _rms(x: FloatArray, scale: FloatArray) -> float:
     return float(np.sqrt(s / x.size))
 
 
-@njit(cache=True)
+@jit
 def _newton_increment(ab: FloatArray, piv: NDArray[np.int64], c: float, f: FloatArray,
                       psi: FloatArray, d: FloatArray, scale: FloatArray, kl: int,
                       ku: int) -> tuple[FloatArray, float, bool]:
@@ -176,7 +190,7 @@ def _newton_increment(ab: FloatArray, piv: NDArray[np.int64], c: float, f: Float
     return dy, _rms(dy, scale), True
 
 
-@njit(cache=True)
+@jit
 def _predict(D: FloatArray, order: int, gamma: FloatArray, alpha: FloatArray, atol: float,
              rtol: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     n = D.shape[1]
@@ -185,7 +199,7 @@ def _predict(D: FloatArray, order: int, gamma: FloatArray, alpha: FloatArray, at
     return y, psi, scale
 
 
-@njit(cache=True)
+@jit
 def _predict_into(D: FloatArray, order: int, gamma: FloatArray, alpha: FloatArray,
                   atol: float, rtol: float, y: FloatArray, psi: FloatArray,
                   scale: FloatArray) -> None:
@@ -211,7 +225,7 @@ def _predict_into(D: FloatArray, order: int, gamma: FloatArray, alpha: FloatArra
         scale[i] = atol + rtol * np.abs(y[i])
 
 
-@njit(cache=True)
+@jit
 def _compute_R(order: int, factor: float) -> FloatArray:
     M = np.zeros((order + 1, order + 1))
     M[0, :] = 1.0
@@ -224,7 +238,7 @@ def _compute_R(order: int, factor: float) -> FloatArray:
     return M
 
 
-@njit(cache=True)
+@jit
 def change_D(D: FloatArray, order: int, factor: float) -> None:
     """Rescale the difference array in place for a step-size change by ``factor``.
 
@@ -253,7 +267,7 @@ def change_D(D: FloatArray, order: int, factor: float) -> None:
     D[:k] = new
 
 
-@njit(cache=True)
+@jit
 def _update_D(D: FloatArray, d: FloatArray, order: int) -> None:
     D[order + 2] = d - D[order + 1]
     D[order + 1] = d
@@ -261,7 +275,7 @@ def _update_D(D: FloatArray, d: FloatArray, order: int) -> None:
         D[i] += D[i + 1]
 
 
-@njit(cache=True)
+@jit
 def _order_norms(D: FloatArray, order: int, error_const: FloatArray,
                  scale: FloatArray) -> tuple[float, float]:
     m = _rms(error_const[order - 1] * D[order], scale) if order > 1 else np.inf
@@ -269,14 +283,14 @@ def _order_norms(D: FloatArray, order: int, error_const: FloatArray,
     return m, p
 
 
-@njit(cache=True)
+@jit
 def _dense(D: FloatArray, t_now: float, h: float, order: int, t: float) -> FloatArray:
     y = np.empty(D.shape[1])
     _dense_into(D, t_now, h, order, t, y)
     return y
 
 
-@njit(cache=True)
+@jit
 def _dense_into(D: FloatArray, t_now: float, h: float, order: int, t: float,
                 y: FloatArray) -> None:
     """:func:`_dense` into ``y`` (same operations, element by element, no temporaries)."""

@@ -25,10 +25,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from .budgets import SHEAR_CELL_BUDGETS
+from .jit import jit
 from .model import ShearCell, _stress_flux_kernel, as_kernel_inputs
 from .numbers import froude, stress_number
 
@@ -151,7 +151,7 @@ def budget_terms(model: ShearCell, y: FloatArray) -> BudgetTerms:
                         froude(prm) ** 2, stress_number(prm), prm.cell.p0)
 
 
-@njit(cache=True)
+@jit
 def _rate_kernel(y, k_in, Fr2, Pi, p0):
     """The terms of :func:`rate_vector` from the model's own face stresses and fluxes.
 
@@ -162,7 +162,7 @@ def _rate_kernel(y, k_in, Fr2, Pi, p0):
                              np.empty(M))
 
 
-@njit(cache=True)
+@jit
 def _rate_kernel_into(y, k_in, Fr2, Pi, p0, tau, du, seg, dif):
     """:func:`_rate_kernel` with the face arrays (N + 1 each) given as work space.
 
@@ -175,14 +175,16 @@ def _rate_kernel_into(y, k_in, Fr2, Pi, p0, tau, du, seg, dif):
     N = y.size // 2
     uh_top = y[2 * N - 2]
     u_wall = uh_top + du[N] / u0
-    psi_gps = psi_gpd = psi_ks = psi_kd = psi_mu = psi_mus = 0.0
+    # The sums are accumulated first and scaled once: dividing every face's term by
+    # u0 or p0 made the divisions (seven a face) the bulk of the loops' cost.
+    s_gps = s_gpd = s_ks = s_kd = s_mu = s_mus = 0.0
     for k in range(1, N):  # interior faces: cells k - 1 (below) and k (above)
         ul, ur = y[2 * k - 2], y[2 * k]
         dke = 0.5 * (ur * ur - ul * ul)
-        psi_gps += seg[k] / u0
-        psi_gpd -= dif[k] / u0
-        psi_ks += seg[k] / u0 * dke
-        psi_kd -= dif[k] / u0 * dke
+        s_gps += seg[k]
+        s_gpd += dif[k]
+        s_ks += seg[k] * dke
+        s_kd += dif[k] * dke
     for k in range(N + 1):  # all faces
         if k == 0:
             dphiu = y[1] * y[0]
@@ -190,21 +192,21 @@ def _rate_kernel_into(y, k_in, Fr2, Pi, p0, tau, du, seg, dif):
             dphiu = y[2 * N - 1] * (u_wall - uh_top)
         else:
             dphiu = y[2 * k + 1] * y[2 * k] - y[2 * k - 1] * y[2 * k - 2]
-        psi_mu += tau[k] / p0 * du[k] / u0
-        psi_mus += tau[k] / p0 * dphiu
+        s_mu += tau[k] * du[k]
+        s_mus += tau[k] * dphiu
     return BudgetTerms(
-        Psi_gps=psi_gps / N,
-        Psi_gpd=psi_gpd / N,
+        Psi_gps=s_gps / (u0 * N),
+        Psi_gpd=-s_gpd / (u0 * N),
         Sigma_k=Pi * u_wall * tau[N] / p0,
-        Psi_mu=Pi * psi_mu,
-        Psi_ks=Fr2 * psi_ks,
-        Psi_kd=Fr2 * psi_kd,
+        Psi_mu=Pi * s_mu / (p0 * u0),
+        Psi_ks=Fr2 * s_ks / u0,
+        Psi_kd=-Fr2 * s_kd / u0,
         Sigma_ks=Pi * y[2 * N - 1] * u_wall * tau[N] / p0,
-        Psi_mus=Pi * psi_mus,
+        Psi_mus=Pi * s_mus / p0,
     )
 
 
-@njit(cache=True)
+@jit
 def _rate_array_kernel(y, k_in, Fr2, Pi, p0):
     """:func:`_rate_kernel` as an array in the order of :data:`RATES`.
 

@@ -27,12 +27,13 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-from numba import njit, types
+from numba import types
 from numba.extending import overload
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError
 from .grid import Grid
+from .jit import jit
 from .options import INITIAL_STATES
 from .parameters import Parameters
 from .rheology import (
@@ -116,8 +117,8 @@ class KernelInputs(NamedTuple):
         Frictional asymmetry of the mixture [1].
     pressure : ndarray
         Face pressures p [Pa], shape (N + 1,).
-    sqrt_p_rho : ndarray
-        ``sqrt(p / rho_*)`` at the faces [m s-1].
+    sqrt_rho_p : ndarray
+        ``sqrt(rho_* / p)`` at the faces [s m-1] (:func:`segen.rheology.inertial_number_law`).
     friction : tuple of float
         ``(I1, A, alpha, mu1, mu2, I0, mu_inf)`` of
         :func:`segen.rheology.friction_constants`.
@@ -140,7 +141,7 @@ class KernelInputs(NamedTuple):
     size_ratio: float
     chi_mu: float
     pressure: FloatArray
-    sqrt_p_rho: FloatArray
+    sqrt_rho_p: FloatArray
     friction: tuple[float, ...]
     velocity_code: int
     velocity_constants: tuple[float, ...]
@@ -279,7 +280,7 @@ class ShearCell:
         # th-rate prefactors: duh/dth = a_u div(tau), dphi/dth = -a_phi div(J).
         self.a_u = self.depth / (c.u0**2 * rho_bulk)
         self.a_phi = self.depth / c.u0
-        self._sqrt_p_rho = np.sqrt(self.pressure / m.grain_density)
+        self._sqrt_rho_p = np.sqrt(m.grain_density / self.pressure)
         self._stress_top = c.mu0 * c.p0
         self._jac_pattern = self._band_pattern()
         cl = parameters.closures
@@ -290,7 +291,7 @@ class ShearCell:
             velocity_top=self.velocity_top, stress_top=self._stress_top, u0=self.u0,
             dz=self.grid.dz, i_reg=self.stress_regularisation, a_u=self.a_u,
             a_phi=self.a_phi, d_large=m.d_large, size_ratio=m.size_ratio, chi_mu=m.chi_mu,
-            pressure=self.pressure, sqrt_p_rho=self._sqrt_p_rho,
+            pressure=self.pressure, sqrt_rho_p=self._sqrt_rho_p,
             friction=tuple(float(x) for x in friction_constants(parameters.rheology)),
             velocity_code=int(vcode), velocity_constants=_padded(vconst),
             diffusivity_code=int(dcode), diffusivity_constants=_padded(dconst),
@@ -423,23 +424,24 @@ class ShearCell:
         return float(s_max * self.grid.dz * segregation_diffusion_ratio(c.p0, prm))
 
 
-@njit(cache=True)
-def _face_stencil(y, k, N, dz, u_top):
-    """``(velocity jump [1], spacing [m], phi_f, dphi/dz [m-1])`` at face k of the state y.
+@jit
+def _face_stencil(y, k, N, inv_dz, u_top):
+    """``(velocity jump [1], 1/spacing [m-1], phi_f, dphi/dz [m-1])`` at face k of y.
 
     Face k has cell k - 1 below and cell k above. At a wall the velocity jump is taken
     across the half cell to the wall velocity (0 at the bottom, ``u_top`` at the top) and
     phi is the adjacent cell's, with zero gradient (the walls carry no species flux).
+    The inverse spacing is returned (``inv_dz = 1/dz``), so the face loops multiply.
     """
     if k == 0:
-        return y[0], 0.5 * dz, y[1], 0.0
+        return y[0], 2.0 * inv_dz, y[1], 0.0
     if k == N:
-        return u_top - y[2 * N - 2], 0.5 * dz, y[2 * N - 1], 0.0
-    return (y[2 * k] - y[2 * k - 2], dz, 0.5 * (y[2 * k + 1] + y[2 * k - 1]),
-            (y[2 * k + 1] - y[2 * k - 1]) / dz)
+        return u_top - y[2 * N - 2], 2.0 * inv_dz, y[2 * N - 1], 0.0
+    return (y[2 * k] - y[2 * k - 2], inv_dz, 0.5 * (y[2 * k + 1] + y[2 * k - 1]),
+            (y[2 * k + 1] - y[2 * k - 1]) * inv_dz)
 
 
-@njit(cache=True)
+@jit
 def _face_kernel(y, k_in, derivatives):
     """Face stresses, fluxes and (optionally) their derivatives, one loop over faces.
 
@@ -458,7 +460,8 @@ def _face_kernel(y, k_in, derivatives):
     N = y.size // 2
     velocity_top = k_in.velocity_top
     dz, u0, i_reg = k_in.dz, k_in.u0, k_in.i_reg
-    p, sqrt_p_rho = k_in.pressure, k_in.sqrt_p_rho
+    inv_dz = 1.0 / dz
+    p, sqrt_rho_p = k_in.pressure, k_in.sqrt_rho_p
     d_l, R, chi = k_in.d_large, k_in.size_ratio, k_in.chi_mu
     fc = k_in.friction
     vcode, vconst = k_in.velocity_code, k_in.velocity_constants
@@ -473,9 +476,9 @@ def _face_kernel(y, k_in, derivatives):
     dJ_dgd, dJ_dphi = np.zeros(nd), np.zeros(nd)
     u_top = 1.0 if velocity_top else y[2 * N - 2]
     for k in range(M):
-        jump, spacing, pf, dp = _face_stencil(y, k, N, dz, u_top)
+        jump, inv_spacing, pf, dp = _face_stencil(y, k, N, inv_dz, u_top)
         du[k] = jump * u0
-        g = du[k] / spacing
+        g = du[k] * inv_spacing
         phif[k] = pf
         dphi[k] = dp
         if k == N and not velocity_top:
@@ -487,7 +490,7 @@ def _face_kernel(y, k_in, derivatives):
             continue
         gd[k] = g
         dbar = mean_diameter_law(pf, d_l, R)
-        I = inertial_number_law(g, dbar, sqrt_p_rho[k])
+        I = inertial_number_law(g, dbar, sqrt_rho_p[k])
         inert[k] = I
         ie = math.sqrt(I * I + i_reg * i_reg)
         sgn = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
@@ -513,8 +516,8 @@ def _face_kernel(y, k_in, derivatives):
             if not math.isfinite(dg_dI):
                 dg_dI = 0.0
             pref = bidisperse_friction_law(1.0, pf, chi)  # mubar / mu
-            dtau_dgd[k] = pref * p[k] * dg_dI * inertial_number_law(1.0, dbar, sqrt_p_rho[k])
-            dI_dphi = inertial_number_law(g, dd, sqrt_p_rho[k])
+            dtau_dgd[k] = pref * p[k] * dg_dI * inertial_number_law(1.0, dbar, sqrt_rho_p[k])
+            dI_dphi = inertial_number_law(g, dd, sqrt_rho_p[k])
             dtau_dphi[k] = p[k] * (
                 bidisperse_friction_slope(mu, chi) * odd + pref * sgn * dg_dI * dI_dphi
             )
@@ -525,7 +528,7 @@ def _face_kernel(y, k_in, derivatives):
     return faces, FaceDerivatives(dtau_dgd, dtau_dphi, dJ_dgd, dJ_dphi)
 
 
-@njit(cache=True)
+@jit
 def _stress_flux_kernel(y, k_in, tau, du, seg, dif):
     """Only ``tau``, ``du`` and the two upward fluxes at all faces, into given arrays.
 
@@ -537,23 +540,24 @@ def _stress_flux_kernel(y, k_in, tau, du, seg, dif):
     N = y.size // 2
     velocity_top = k_in.velocity_top
     dz, u0, i_reg = k_in.dz, k_in.u0, k_in.i_reg
-    p, sqrt_p_rho = k_in.pressure, k_in.sqrt_p_rho
+    inv_dz = 1.0 / dz
+    p, sqrt_rho_p = k_in.pressure, k_in.sqrt_rho_p
     d_l, R, chi = k_in.d_large, k_in.size_ratio, k_in.chi_mu
     fc = k_in.friction
     vcode, vconst = k_in.velocity_code, k_in.velocity_constants
     dcode, dconst = k_in.diffusivity_code, k_in.diffusivity_constants
     u_top = 1.0 if velocity_top else y[2 * N - 2]
     for k in range(N + 1):
-        jump, spacing, pf, dp = _face_stencil(y, k, N, dz, u_top)
+        jump, inv_spacing, pf, dp = _face_stencil(y, k, N, inv_dz, u_top)
         du[k] = jump * u0
-        g = du[k] / spacing
+        g = du[k] * inv_spacing
         seg[k] = 0.0
         dif[k] = 0.0
         if k == N and not velocity_top:
             tau[k] = k_in.stress_top
             continue
         dbar = mean_diameter_law(pf, d_l, R)
-        I = inertial_number_law(g, dbar, sqrt_p_rho[k])
+        I = inertial_number_law(g, dbar, sqrt_rho_p[k])
         ie = math.sqrt(I * I + i_reg * i_reg)
         sgn = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
         mu = friction_scalar(ie, *fc)
@@ -566,7 +570,7 @@ def _stress_flux_kernel(y, k_in, tau, du, seg, dif):
             dif[k] = -Dv * dp
 
 
-@njit(cache=True)
+@jit
 def _rhs_kernel(y, k_in):
     """The right-hand side: the divergence of the face stress and flux."""
     N = y.size // 2
@@ -575,7 +579,7 @@ def _rhs_kernel(y, k_in):
     return dy
 
 
-@njit(cache=True)
+@jit
 def _rhs_into(y, k_in, tau, du, seg, dif, dy):
     """:func:`_rhs_kernel` into ``dy``, with the face arrays (N + 1 each) as work space.
 
@@ -586,12 +590,14 @@ def _rhs_into(y, k_in, tau, du, seg, dif, dy):
     N = y.size // 2
     _stress_flux_kernel(y, k_in, tau, du, seg, dif)
     a_u, a_phi, dz = k_in.a_u, k_in.a_phi, k_in.dz
+    cu = a_u / dz
+    cphi = -a_phi / dz
     for j in range(N):
-        dy[2 * j] = a_u * (tau[j + 1] - tau[j]) / dz
-        dy[2 * j + 1] = -a_phi * ((seg[j + 1] + dif[j + 1]) - (seg[j] + dif[j])) / dz
+        dy[2 * j] = cu * (tau[j + 1] - tau[j])
+        dy[2 * j + 1] = cphi * ((seg[j + 1] + dif[j + 1]) - (seg[j] + dif[j]))
 
 
-@njit(cache=True)
+@jit
 def _jacobian_kernel(y, k_in):
     """Banded Jacobian (3 sub-, 3 super-diagonals) from the face derivatives.
 

@@ -23,10 +23,11 @@ from functools import cache, lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit, vectorize
+from numba import vectorize
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError
+from .jit import jit
 from .parameters import Rheology
 
 __all__ = [
@@ -60,24 +61,28 @@ I1_PAPER = 0.004
 I1_PRINTED, A_PRINTED = 0.005, 1.5647e4
 
 
-# Each law below is one compiled scalar function (``@njit``) that the model's face
+# Each law below is one compiled scalar function (``@jit``, :mod:`segen.jit`) that the model's face
 # kernel calls; the public vectorised function applies the same function's Python
 # source (``.py_func``: plain arithmetic, which numpy broadcasts) or a ufunc built
 # from it. One formula per law.
 
-@njit(cache=True)
-def inertial_number_law(shear_rate: float, diameter: float, sqrt_p_rho: float) -> float:
-    """``I = |gammadot| d / sqrt(p / rho)`` [1] from ``sqrt(p / rho)`` [m s-1]."""
-    return abs(shear_rate) * diameter / sqrt_p_rho
+@jit
+def inertial_number_law(shear_rate: float, diameter: float, sqrt_rho_p: float) -> float:
+    """``I = |gammadot| d / sqrt(p / rho)`` [1] from ``sqrt(rho / p)`` [s m-1].
+
+    The inverse velocity scale is the argument so that the face loop, where p is fixed
+    in time, multiplies instead of dividing (a division costs several multiplications).
+    """
+    return abs(shear_rate) * diameter * sqrt_rho_p
 
 
-@njit(cache=True)
+@jit
 def friction_high_law(I: float, mu1: float, mu2: float, I0: float, mu_inf: float) -> float:
     """``(mu1 I0 + mu2 I + mu_inf I^2) / (I + I0)`` [1]; Jop et al. (2006) for mu_inf = 0."""
     return (mu1 * I0 + mu2 * I + mu_inf * I * I) / (I + I0)
 
 
-@njit(cache=True)
+@jit
 def friction_high_slope(I: float, mu1: float, mu2: float, I0: float, mu_inf: float) -> float:
     """``d/dI`` of :func:`friction_high_law` [1].
 
@@ -86,7 +91,7 @@ def friction_high_slope(I: float, mu1: float, mu2: float, I0: float, mu_inf: flo
     return ((mu2 - mu1) * I0 + mu_inf * I * (I + 2.0 * I0)) / ((I + I0) * (I + I0))
 
 
-@njit(cache=True)
+@jit
 def friction_low_law(I: float, A: float, alpha: float) -> float:
     """Regularised branch ``sqrt(alpha / ln(A / I))`` [1] (Barker & Gray 2017), ``I > 0``.
 
@@ -95,19 +100,23 @@ def friction_low_law(I: float, A: float, alpha: float) -> float:
     return math.sqrt(alpha / (math.log(A) - math.log(I)))
 
 
-@njit(cache=True)
+@jit
 def low_branch_slope(mu: float, I: float, alpha: float) -> float:
     """``d mu / dI = mu^3 / (2 alpha I)`` of the regularised branch at ``mu = mu(I)`` [1]."""
     return mu * mu * mu / (2.0 * alpha * I)
 
 
-@njit(cache=True)
+@jit
 def bidisperse_friction_law(mu: float, phi: float, chi_mu: float) -> float:
-    """``mubar = (1 - chi_mu phi) R_mu mu``, ``R_mu = 1 / (1 - chi_mu)`` [1]."""
-    return (1.0 - chi_mu * phi) / (1.0 - chi_mu) * mu
+    """``mubar = (1 - chi_mu phi) R_mu mu``, ``R_mu = 1 / (1 - chi_mu)`` [1].
+
+    Written with the factor ``R_mu``, which depends on the material only: in the face
+    loop it is computed once, and each face multiplies instead of dividing.
+    """
+    return (1.0 - chi_mu * phi) * (1.0 / (1.0 - chi_mu)) * mu
 
 
-@njit(cache=True)
+@jit
 def bidisperse_friction_slope(mu: float, chi_mu: float) -> float:
     """``d mubar / d phi = -chi_mu R_mu mu`` [1] of :func:`bidisperse_friction_law`."""
     return -chi_mu / (1.0 - chi_mu) * mu
@@ -147,7 +156,7 @@ def inertial_number(
     GDR MiDi (2004), Eur. Phys. J. E 14, 341.
     """
     return on_arrays(inertial_number_law, _f64(shear_rate), _f64(diameter),
-                     np.sqrt(_f64(pressure) / grain_density))
+                     np.sqrt(grain_density / _f64(pressure)))
 
 
 def friction_jop2006(inertial: ArrayLike, mu1: float, mu2: float, I0: float) -> FloatArray:
@@ -297,7 +306,7 @@ def regularisation_constants(rheology: Rheology) -> RegularisationConstants:
     return RegularisationConstants(I1, _continuity_A(I1, r))
 
 
-@njit(cache=True)
+@jit
 def friction_scalar(I: float, I1: float, A: float, alpha: float, mu1: float, mu2: float,
                     I0: float, mu_inf: float) -> float:
     """mu(I) of eq. ``muIreg`` for one I (compiled; used by :func:`friction` and the model)."""
@@ -308,7 +317,7 @@ def friction_scalar(I: float, I1: float, A: float, alpha: float, mu1: float, mu2
     return friction_high_law(I, mu1, mu2, I0, mu_inf)
 
 
-@njit(cache=True)
+@jit
 def friction_derivative_scalar(I: float, I1: float, A: float, alpha: float, mu1: float,
                                mu2: float, I0: float, mu_inf: float) -> float:
     """d mu / dI for one I (compiled): ``mu^3 / (2 alpha I)`` below I1, analytic above."""

@@ -21,10 +21,11 @@ from functools import cache
 from typing import Any
 
 import numpy as np
-from numba import njit, vectorize
+from numba import vectorize
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError
+from .jit import jit
 from .parameters import Parameters
 from .rheology import on_arrays
 
@@ -53,47 +54,47 @@ ClosureLaw = Callable[
 
 # --- the laws, each written once -----------------------------------------------------
 #
-# Each law is one compiled function of scalars (``@njit``); the model's face kernel
+# Each law is one compiled function of scalars (``@jit``, :mod:`segen.jit`); the model's face kernel
 # calls it per face, and the public vectorised function below applies the same
 # function's Python source (``.py_func``, plain arithmetic that numpy broadcasts) to
 # arrays. So there is one formula per law, and the consistency test
 # (tests/test_model.py) checks that the model's right-hand side is the one assembled
 # from the public functions.
 
-@njit(cache=True)
+@jit
 def mean_diameter_law(phi: float, d_large: float, size_ratio: float) -> float:
     """``dbar = d_l (1 - (1 - 1/R) phi)`` [m]: scalars (compiled) or arrays (``.py_func``)."""
     return d_large * (1.0 - (1.0 - 1.0 / size_ratio) * phi)
 
 
-@njit(cache=True)
+@jit
 def mean_diameter_slope(d_large: float, size_ratio: float) -> float:
     """``d dbar / d phi = -d_l (1 - 1/R)`` [m] of :func:`mean_diameter_law`."""
     return -d_large * (1.0 - 1.0 / size_ratio)
 
 
-@njit(cache=True)
+@jit
 def segregation_function_law(phi: float, size_ratio: float, cE: float) -> float:
     """``S(phi) = (R - 1) + cE (1 - phi) (R - 1)^2`` [1] (scalars or arrays via ``.py_func``)."""
     a = size_ratio - 1.0
     return a + cE * (1.0 - phi) * a * a
 
 
-@njit(cache=True)
+@jit
 def segregation_function_slope(size_ratio: float, cE: float) -> float:
     """``dS / d phi = -cE (R - 1)^2`` [1] of :func:`segregation_function_law`."""
     a = size_ratio - 1.0
     return -cE * a * a
 
 
-@njit(cache=True)
+@jit
 def segregation_velocity_scale(shear_rate: float, dbar: float, pressure: float, cB: float,
                                grain_density: float, gravity: float) -> float:
     """``q = cB rho g |gammadot| dbar^2 / p`` [m s-1]: the segregation velocity is q S(phi)."""
     return cB * grain_density * gravity * abs(shear_rate) * dbar * dbar / pressure
 
 
-@njit(cache=True)
+@jit
 def segregation_velocity_law(shear_rate: float, dbar: float, pressure: float, phi: float,
                              size_ratio: float, cB: float, cE: float, grain_density: float,
                              gravity: float) -> float:
@@ -102,7 +103,7 @@ def segregation_velocity_law(shear_rate: float, dbar: float, pressure: float, ph
             * segregation_function_law(phi, size_ratio, cE))
 
 
-@njit(cache=True)
+@jit
 def diffusivity_law(shear_rate: float, dbar: float, cA: float) -> float:
     """``D = cA |gammadot| dbar^2`` [m2 s-1] (Utter & Behringer 2004)."""
     return cA * abs(shear_rate) * dbar * dbar
@@ -279,7 +280,7 @@ _TREWHELA2021, _VELOCITY_CONSTANT = 0, 1
 _UTTER_BEHRINGER2004, _DIFFUSIVITY_CONSTANT = 0, 1
 
 
-@njit(cache=True)
+@jit
 def law_trewhela2021(
     gd: float, phi: float, p: float, c: FloatArray
 ) -> tuple[float, float, float]:
@@ -297,7 +298,7 @@ def law_trewhela2021(
             q * segregation_function_slope(R, cE) + dq_dd * mean_diameter_slope(d_l, R) * S)
 
 
-@njit(cache=True)
+@jit
 def law_velocity_constant(
     gd: float, phi: float, p: float, c: FloatArray
 ) -> tuple[float, float, float]:
@@ -306,7 +307,7 @@ def law_velocity_constant(
     return k * segregation_function_law(phi, R, cE), 0.0, k * segregation_function_slope(R, cE)
 
 
-@njit(cache=True)
+@jit
 def law_utter_behringer2004(
     gd: float, phi: float, p: float, c: FloatArray
 ) -> tuple[float, float, float]:
@@ -318,7 +319,7 @@ def law_utter_behringer2004(
     return diffusivity_law(gd, d, cA), cA * sgd * d * d, cA * abs(gd) * 2.0 * d * dd
 
 
-@njit(cache=True)
+@jit
 def law_diffusivity_constant(
     gd: float, phi: float, p: float, c: FloatArray
 ) -> tuple[float, float, float]:
@@ -326,7 +327,7 @@ def law_diffusivity_constant(
     return c[0], 0.0, 0.0
 
 
-@njit(cache=True)
+@jit
 def evaluate_law(kind: int, code: int, gd: float, phi: float, p: float,
                  c: FloatArray) -> tuple[float, float, float]:
     """Dispatch to a law by (kind, code): kind 0 = velocity, 1 = diffusivity."""
@@ -339,7 +340,7 @@ def evaluate_law(kind: int, code: int, gd: float, phi: float, p: float,
     return law_diffusivity_constant(gd, phi, p, c)
 
 
-@njit(cache=True)
+@jit
 def _apply(kind: int, code: int, gd: FloatArray, phi: FloatArray, p: FloatArray,
            c: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     n = gd.size

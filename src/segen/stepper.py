@@ -35,7 +35,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from .bdf import (
@@ -52,11 +51,12 @@ from .bdf import (
     _order_norms,
     _predict_into,
     _update_D,
-    band_lu,
+    band_lu_into,
     band_solve_inplace,
     change_D,
 )
 from .energetics import _rate_kernel, _rate_kernel_into
+from .jit import jit
 from .model import ShearCell, _jacobian_kernel, _rhs_into, _rhs_kernel
 from .numbers import froude, stress_number
 from .roots import bracketed_root
@@ -81,17 +81,17 @@ OUTPUT, STEADY, FINISHED, FAILED, CROSSING = range(5)
 # --- the model's kernels (the one place that knows their arguments) -----------------
 
 
-@njit(cache=True)
+@jit
 def _f(y, kargs):
     return _rhs_kernel(y, kargs)
 
 
-@njit(cache=True)
+@jit
 def _jac(y, kargs):
     return _jacobian_kernel(y, kargs)
 
 
-@njit(cache=True)
+@jit
 def _rates(y, kargs, rargs):
     """The budget terms (:class:`segen.energetics.BudgetTerms`) as an array."""
     r = _rate_kernel(y, kargs, rargs[0], rargs[1], rargs[2])
@@ -101,13 +101,13 @@ def _rates(y, kargs, rargs):
     return out
 
 
-@njit(cache=True)
+@jit
 def _f_into(y, kargs, w, out):
     """:func:`_f` into ``out``; ``w`` (4 x (N + 1)) is work space for the face arrays."""
     _rhs_into(y, kargs, w[0], w[1], w[2], w[3], out)
 
 
-@njit(cache=True)
+@jit
 def _rates_into(y, kargs, rargs, w, out):
     """:func:`_rates` into ``out``, with ``w`` as in :func:`_f_into`."""
     r = _rate_kernel_into(y, kargs, rargs[0], rargs[1], rargs[2], w[0], w[1], w[2], w[3])
@@ -118,7 +118,7 @@ def _rates_into(y, kargs, rargs, w, out):
 # --- steps ----------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@jit
 def _band_solve_33(ab, piv, x):
     """``band_solve_inplace(ab, piv, x, 3, 3)`` with the band held in registers.
 
@@ -183,7 +183,7 @@ def _band_solve_33(ab, piv, x):
             x[i] -= ab[j, off + i - j] * xj
 
 
-@njit(cache=True)
+@jit
 def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d, w, dy, f,
             inv_scale):
     """Newton iterations of one BDF step (``BandedBDF._newton``, compiled).
@@ -233,7 +233,7 @@ def _newton(t_new, y_predict, c, psi, scale, ab, piv, fs, st, kargs, y, d, w, dy
     return converged, k + 1
 
 
-@njit(cache=True)
+@jit
 def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w, v):
     """One accepted step of ``BandedBDF.step`` (compiled). Returns False on failure.
 
@@ -269,9 +269,7 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w, v):
         n_iter = 0
         while not converged:
             if st[_LU_OK] == 0:
-                ab, pv = band_lu(J, c, 3, 3)
-                LU[:, :] = ab
-                piv[:] = pv
+                band_lu_into(J, c, 3, 3, LU, piv)
                 st[_NLU] += 1
                 st[_LU_OK] = 1
             converged, n_iter = _newton(t_new, y_predict, c, psi, scale, LU, piv, fs, st,
@@ -333,12 +331,12 @@ def _bdf_step(D, J, LU, piv, y, fs, st, kargs, w, v):
 # --- quadrature, outputs, crossings, stopping -------------------------------------------
 
 
-@njit(cache=True)
+@jit
 def _dense_at(D, fs, st, t):
     return _dense(D, fs[_T], fs[_H], st[_ORDER], t)
 
 
-@njit(cache=True)
+@jit
 def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w, yq):
     """Budget terms at the four Lobatto nodes of the last step, and their integrals.
 
@@ -362,7 +360,7 @@ def _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w, yq):
         acc_abs[i] += h * sa
 
 
-@njit(cache=True)
+@jit
 def _cubic_weights(s):
     """``int_0^s L_q(x) dx`` for the Lagrange cubics on the Lobatto nodes of [0, 1]."""
     x = _LOB_NODES
@@ -391,18 +389,20 @@ def _cubic_weights(s):
     return w
 
 
-@njit(cache=True)
+@jit
 def _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out, abs_out,
-             rate_out, kargs, rargs):
-    """Write every output time in (t_old, t]; returns the next output index."""
+             rate_out, kargs, rargs, work):
+    """Write every output time in (t_old, t]; returns the next output index.
+
+    ``work`` is the kernels' work space (:func:`_f_into`).
+    """
     t_old, t_new = fs[_T_OLD], fs[_T]
     h = t_new - t_old
     m = acc.size
     while k_out < out_t.size and out_t[k_out] <= t_new:
         tk = out_t[k_out]
-        yk = _dense_at(D, fs, st, tk)
-        y_out[k_out] = yk
-        rate_out[k_out] = _rates(yk, kargs, rargs)
+        _dense_into(D, fs[_T], fs[_H], st[_ORDER], tk, y_out[k_out])
+        _rates_into(y_out[k_out], kargs, rargs, work, rate_out[k_out])
         w = _cubic_weights((tk - t_old) / h)
         for i in range(m):
             s = sa = 0.0
@@ -420,7 +420,7 @@ def _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out, abs_o
     return k_out
 
 
-@njit(cache=True)
+@jit
 def _crossing(fs, nodes, cross, D, st, kargs, rargs):
     """True if the watched term changed sign over the last step (to be located).
 
@@ -440,7 +440,7 @@ def _crossing(fs, nodes, cross, D, st, kargs, rargs):
     return bool(np.sign(ga) != np.sign(g_new))
 
 
-@njit(cache=True)
+@jit
 def _steady(fs, y, y_old, sp, chk):
     """The :class:`segen.solver.SteadyCriterion` on the mean rate of the last step.
 
@@ -483,7 +483,7 @@ def _steady(fs, y, y_old, sp, chk):
     return ok
 
 
-@njit(cache=True)
+@jit
 def _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
          abs_out, rate_out, cross, sp, chk, kargs, rargs, return_at_outputs):
     """Step until an output (if asked), a crossing, steady state, the end or a failure.
@@ -501,7 +501,7 @@ def _run(D, J, LU, piv, y, y_old, fs, st, nodes, acc, acc_abs, out_t, k_out, y_o
         _quadrature(D, fs, st, y, nodes, acc, acc_abs, kargs, rargs, w, v[8])
         k_before = k_out
         k_out = _outputs(D, fs, st, nodes, acc, acc_abs, out_t, k_out, y_out, int_out,
-                         abs_out, rate_out, kargs, rargs)
+                         abs_out, rate_out, kargs, rargs, w)
         if _crossing(fs, nodes, cross, D, st, kargs, rargs):
             return CROSSING, k_out
         if st[_FINISHED]:
@@ -588,10 +588,15 @@ def run_shear_cell(
     nodes = np.zeros((_LOB_NODES.size, m))
     nodes[-1] = r0
     acc, acc_abs = np.zeros(m), np.zeros(m)
-    out_t = np.asarray(sorted(t for t in np.asarray(output_times, float) if 0.0 < t < t_max))
+    out_t = np.sort(np.asarray(output_times, float))
+    out_t = out_t[(out_t > 0.0) & (out_t < t_max)]
     n_out = out_t.size
-    y_out, rate_out = np.zeros((n_out, n)), np.zeros((n_out, m))
-    int_out, abs_out = np.zeros((n_out, m)), np.zeros((n_out, m))
+    # Row 0 holds th = 0 and one spare row the end state, so that the result is a view
+    # of these arrays (a run's states are a few hundred kB: copying them costs time).
+    y_all, rate_all = np.zeros((n_out + 2, n)), np.zeros((n_out + 2, m))
+    int_all, abs_all = np.zeros((n_out + 2, m)), np.zeros((n_out + 2, m))
+    y_all[0], rate_all[0] = y0, r0
+    y_out, rate_out, int_out, abs_out = y_all[1:], rate_all[1:], int_all[1:], abs_all[1:]
     if sign_change is not None and sign_change.component is None:
         raise ValueError("run_shear_cell watches budget terms: SignChange.component is needed")
     cross = np.zeros(4)
@@ -638,22 +643,18 @@ def run_shear_cell(
         progress(float(fs[_T]))
     t_end = float(fs[_T])
     ts = np.concatenate([[0.0], out_t[:k_out]])
-    ys = np.concatenate([y0[None, :], y_out[:k_out]])
-    ints = np.concatenate([np.zeros((1, m)), int_out[:k_out]])
-    ints_abs = np.concatenate([np.zeros((1, m)), abs_out[:k_out]])
-    rates = np.concatenate([r0[None, :], rate_out[:k_out]])
-    if ts[-1] < t_end:
+    rows = k_out + 1
+    if ts[-1] < t_end:  # the end state, into the spare row
         ts = np.append(ts, t_end)
-        ys = np.concatenate([ys, y[None, :]])
-        ints = np.concatenate([ints, acc[None, :]])
-        ints_abs = np.concatenate([ints_abs, acc_abs[None, :]])
-        rates = np.concatenate([rates, nodes[-1][None, :]])
+        y_all[rows], int_all[rows], abs_all[rows], rate_all[rows] = y, acc, acc_abs, nodes[-1]
+        rows += 1
     return Integration(
-        t=ts, y=ys, integrals=ints, abs_integrals=ints_abs, status=status,
+        t=ts, y=y_all[:rows], integrals=int_all[:rows], abs_integrals=abs_all[:rows],
+        status=status,
         nfev=int(st[_NFEV]), njev=int(st[_NJEV]), nlu=int(st[_NLU]), n_steps=int(st[_NSTEPS]),
         wall_time=_time.perf_counter() - start, method="BandedBDF", rtol=rtol, atol=atol,
         crossings={} if sign_change is None else {sign_change.name: crossings},
-        rates=rates,
+        rates=rate_all[:rows],
     )
 
 
