@@ -22,7 +22,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import xarray as xr
@@ -33,8 +33,8 @@ from .parameters import Parameters
 __all__ = ["save", "load", "parameters_of", "summary_of", "atomic_write_text", "netcdf_engine"]
 
 #: The engine and format :func:`save` writes with (classic netCDF, 64-bit offsets).
-WRITE_ENGINE = "scipy"
-WRITE_FORMAT = "NETCDF3_64BIT"
+WRITE_ENGINE: Final = "scipy"
+WRITE_FORMAT: Final = "NETCDF3_64BIT"
 
 
 def netcdf_engine(path: str | os.PathLike[str]) -> str:
