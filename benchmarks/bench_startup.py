@@ -7,7 +7,10 @@ functions from numba's cache, the work, the output):
 * ``segen run --cells 200 --rtol 1e-6 --atol 1e-9`` (no output file), and the same with
   the default tolerances;
 * ``segen map`` of the default 10,000-point grid (mu0 x R, 100 x 100), netCDF and
-  both figures.
+  both figures;
+* for reference, the floor of any process whose compiled code is numba's: a script
+  that imports numpy and numba and calls one trivial cached ``njit`` function (no
+  segen at all).
 
 Each command runs once untimed first (so numba's cache in ``__pycache__`` is warm, as
 after the first use of an installation), then ``--repeat`` times; the table gives the
@@ -65,7 +68,13 @@ def main() -> int:
         ap.error("--repeat and --map-repeat must be at least 1")
     segen = _segen()
     out = Path(tempfile.mkdtemp(prefix="segen-bench-"))
+    floor = out / "numba_floor.py"  # a file, so that numba can cache its function
+    floor.write_text("import numpy as np\nfrom numba import njit\n\n\n"
+                     "@njit(cache=True, error_model='numpy')\ndef f(x):\n    return 2.0 * x\n\n\n"
+                     "f(np.ones(3))\n")
     cases = [
+        ("floor", "python + numba + one cached function", [sys.executable, str(floor)],
+         args.repeat),
         ("help", "segen --help", segen + ["--help"], args.repeat),
         ("run", "segen run --cells 200 --rtol 1e-6 --atol 1e-9",
          segen + ["run", "--cells", "200", "--rtol", "1e-6", "--atol", "1e-9", "-q"], args.repeat),
