@@ -197,3 +197,37 @@ def test_no_pyplot_state(runs: list[xr.Dataset]) -> None:
     plotting.energetics_figure(runs)
     plotting.scaling_figure(_rows())
     assert plt.get_fignums() == before
+
+
+def _broken_figure() -> Figure:
+    raise ValueError("no data for this figure")
+
+
+def test_save_figures_in_parallel_equal_serial(runs: list[xr.Dataset], tmp_path: Path) -> None:
+    """Figures drawn in forked processes are the figures drawn here, pixel for pixel,
+    and the PDF (drawn with the PNG's layout) keeps the figure's layout engine."""
+    def tasks(folder: Path) -> list[plotting.FigureTask]:
+        return [plotting.FigureTask(plotting.space_time_figure, folder / "fig1", (runs[1],)),
+                plotting.FigureTask(plotting.energetics_figure, folder / "fig2", (runs,)),
+                plotting.FigureTask(plotting.scaling_figure, folder / "fig3", (_rows(),))]
+
+    serial = plotting.save_figures(tasks(tmp_path / "serial"), jobs=1)
+    parallel = plotting.save_figures(tasks(tmp_path / "parallel"), jobs=2)
+    assert [[p.name for p in ps] for ps in parallel] == [[p.name for p in ps] for ps in serial]
+    for ps, pp in zip(serial, parallel, strict=True):
+        png_s, png_p = imread(ps[0]), imread(pp[0])
+        assert png_s.shape == png_p.shape and np.array_equal(png_s, png_p)
+        assert pp[1].read_bytes().startswith(b"%PDF") and pp[1].stat().st_size > 5_000
+    fig = plotting.space_time_figure(runs[1])
+    engine = type(fig.get_layout_engine())
+    plotting.save_figure(fig, tmp_path / "again")
+    assert type(fig.get_layout_engine()) is engine  # restored after the PDF
+
+
+def test_save_figures_reports_a_failing_figure(runs: list[xr.Dataset], tmp_path: Path) -> None:
+    """A figure that cannot be drawn raises its error; the others are still written."""
+    tasks = [plotting.FigureTask(_broken_figure, tmp_path / "broken"),
+             plotting.FigureTask(plotting.space_time_figure, tmp_path / "fig1", (runs[0],))]
+    with pytest.raises(ValueError, match="no data"):
+        plotting.save_figures(tasks, jobs=2)
+    assert (tmp_path / "fig1.png").exists() and (tmp_path / "fig1.pdf").exists()

@@ -1,0 +1,38 @@
+"""segen.jit: every compiled function of segen is compiled with the same options."""
+
+from __future__ import annotations
+
+import importlib
+import math
+
+import pytest
+from numba.core.caching import FunctionCache
+from numba.core.registry import CPUDispatcher
+
+from segen.rheology import friction_low_law
+
+MODULES = ["segen.rheology", "segen.segregation", "segen.model", "segen.energetics",
+           "segen.bdf", "segen.stepper"]
+
+
+def _dispatchers():
+    for name in MODULES:
+        mod = importlib.import_module(name)
+        for attr, obj in vars(mod).items():
+            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == name:
+                yield f"{name}.{attr}", obj
+
+
+def test_every_compiled_function_is_cached_with_the_numpy_error_model():
+    found = dict(_dispatchers())
+    assert len(found) > 50  # the laws, kernels, BDF and run loop
+    for name, d in found.items():
+        assert d.targetoptions.get("error_model") == "numpy", name
+        assert isinstance(d._cache, FunctionCache), f"{name} is not cached"
+
+
+def test_a_division_by_zero_gives_inf_instead_of_raising():
+    """ln A - ln I = 0 at I = A: Python raises, the compiled law returns inf."""
+    with pytest.raises(ZeroDivisionError):
+        friction_low_law.py_func(2.0, 2.0, 1.9)
+    assert friction_low_law(2.0, 2.0, 1.9) == math.inf
