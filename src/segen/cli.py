@@ -145,6 +145,8 @@ def _build_parser() -> _Parser:
     sweep.add_argument("--max-wall-time", type=_float, help="stop the study cleanly after "
                        "this many seconds (exit status 124; rerun to resume)")
     sub.add_parser("info", help="print the parameter table and the regularisation choices")
+    sub.add_parser("compile", help="compile the kernels now (numba's cache, and the run's "
+                   "ahead-of-time kernels; otherwise done on first use)")
     from .regime_cli import add_parser as add_map_parser
 
     add_map_parser(sub)
@@ -231,8 +233,10 @@ def _profile_file(spec: str) -> Any:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .aot_build import ensure_built
     from .simulation import run_summary, simulate
 
+    ensure_built()  # once: later runs start without numba's set-up (segen.aot)
     config = read_toml(args.config, "config file") if args.config else {}
     overrides = {k: getattr(args, k) for k in (*_PARAMETER_FLAGS, *RUN_KEYS)}
     prm, options = run_config(config, overrides)
@@ -310,6 +314,27 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compile() -> int:
+    """Compile every kernel a run uses and the run's ahead-of-time twins (segen.aot)."""
+    import time
+
+    from . import aot
+    from .aot_build import build
+
+    start = time.perf_counter()
+    if aot.module_path().exists():
+        print(f"already compiled; ahead-of-time twins: {aot.module_path()}")
+        return 0
+    try:
+        path = build(quiet=True)
+    except Exception as e:  # noqa: BLE001 - optional: say why, the JIT kernels still work
+        print(f"segen: the just-in-time kernels are compiled; the ahead-of-time twins "
+              f"could not be built ({type(e).__name__}: {e})", file=sys.stderr)
+        return 1
+    print(f"compiled in {time.perf_counter() - start:.1f} s; ahead-of-time twins: {path}")
+    return 0
+
+
 def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
     from .executor import StudyLocked, StudyStopped
     from .report import write_report
@@ -337,7 +362,7 @@ def _cmd_study(args: argparse.Namespace, paper: bool) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``segen`` console script.
+    """The command line: parse ``argv``, run the command, return the exit status.
 
     Parameters
     ----------
@@ -362,6 +387,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return _cmd_run(args)
             if args.command == "info":
                 return _cmd_info(args)
+            if args.command == "compile":
+                return _cmd_compile()
             if args.command == "map":
                 from .regime_cli import run as run_map
 
@@ -414,5 +441,36 @@ def _one_line_warning(message: Any, category: Any, filename: str, lineno: int,
     print(f"segen: warning: {message}", file=sys.stderr)
 
 
+#: Commands after which the console script skips the interpreter's teardown: they
+#: start no processes or threads that need joining, and write their files atomically.
+FAST_EXIT_COMMANDS = frozenset({"run", "info"})
+
+
+def console() -> None:
+    """Entry point of the ``segen`` console script: :func:`main`, then exit.
+
+    After ``segen run`` (and ``segen info``) the process ends with ``os._exit`` once
+    its output is flushed: the interpreter's teardown of numpy, numba and their
+    modules takes 0.08 - 0.15 s here, a fifth of a short run's process, and those
+    commands leave nothing that teardown would finish (no worker processes or
+    threads, no open files: every file is written atomically before the command
+    returns). Every other command exits normally.
+    """
+    import logging
+
+    argv = sys.argv[1:]
+    status = main(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command not in FAST_EXIT_COMMANDS:
+        sys.exit(status)
+    logging.shutdown()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except BrokenPipeError:  # the reader has gone (segen run | head): nothing to flush to
+        status = status or 1
+    os._exit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

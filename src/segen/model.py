@@ -31,6 +31,7 @@ from numba import types
 from numba.extending import overload
 from numpy.typing import ArrayLike, NDArray
 
+from . import aot
 from .errors import InputError
 from .grid import Grid
 from .jit import jit
@@ -360,7 +361,8 @@ class ShearCell:
     # --- face quantities ----------------------------------------------------------
     def face_quantities(self, y: ArrayLike) -> FaceQuantities:
         """Stresses and fluxes at all faces for the state ``y`` (SI units)."""
-        return _face_kernel(np.asarray(y, dtype=np.float64), self.kernel_fields, False)[0]
+        return aot.call(_face_kernel, np.asarray(y, dtype=np.float64), self.kernel_fields,
+                        False)[0]
 
     # --- evolution ------------------------------------------------------------------
     def rhs(self, t: float, y: FloatArray) -> FloatArray:
@@ -370,7 +372,7 @@ class ShearCell:
         ``dphi/dth = a_phi (F_{j+1/2} - F_{j-1/2}) / dz`` with the face quantities of
         :meth:`face_quantities` (computed in :func:`_rhs_kernel`).
         """
-        return _rhs_kernel(np.asarray(y, dtype=np.float64), self.kernel_fields)
+        return aot.call(_rhs_kernel, np.asarray(y, dtype=np.float64), self.kernel_fields)
 
     def jacobian_banded(self, t: float, y: FloatArray) -> FloatArray:
         """Jacobian in LAPACK banded storage ``ab[u + i - j, j] = J[i, j]``, shape (7, 2N).
@@ -379,7 +381,7 @@ class ShearCell:
         respect to the unknowns of the two cells beside each face
         (:func:`_jacobian_kernel`).
         """
-        return _jacobian_kernel(np.asarray(y, dtype=np.float64), self.kernel_fields)
+        return aot.call(_jacobian_kernel, np.asarray(y, dtype=np.float64), self.kernel_fields)
 
     def _band_pattern(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         n = self.n_unknowns
@@ -420,7 +422,7 @@ class ShearCell:
         """
         prm = self.parameters
         m, c, cl = prm.material, prm.cell, prm.closures
-        s_max = segregation_function_law(0.0, m.size_ratio, cl.cE)
+        s_max = segregation_function_law.py_func(0.0, m.size_ratio, cl.cE)
         return float(s_max * self.grid.dz * segregation_diffusion_ratio(c.p0, prm))
 
 

@@ -26,6 +26,7 @@ import numpy as np
 from numba import vectorize
 from numpy.typing import ArrayLike, NDArray
 
+from . import aot
 from .errors import InputError
 from .jit import jit
 from .parameters import Rheology
@@ -369,7 +370,7 @@ def friction(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     """
     x = np.asarray(inertial, dtype=np.float64)
     if x.ndim == 0:  # the compiled scalar law: building the ufunc costs ~0.1 s at start-up
-        return np.asarray(friction_scalar(float(x), *friction_constants(rheology)))
+        return np.asarray(aot.call(friction_scalar, float(x), *friction_constants(rheology)))
     return np.asarray(_ufunc("friction")(x, *friction_constants(rheology)))
 
 
@@ -382,7 +383,8 @@ def friction_derivative(inertial: ArrayLike, rheology: Rheology) -> FloatArray:
     """
     x = np.asarray(inertial, dtype=np.float64)
     if x.ndim == 0:  # as in friction
-        return np.asarray(friction_derivative_scalar(float(x), *friction_constants(rheology)))
+        return np.asarray(aot.call(friction_derivative_scalar, float(x),
+                                   *friction_constants(rheology)))
     return np.asarray(_ufunc("derivative")(x, *friction_constants(rheology)))
 
 

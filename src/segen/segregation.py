@@ -253,7 +253,7 @@ def segregation_diffusion_ratio(pressure: ArrayLike, parameters: Parameters) -> 
     m, cl = parameters.material, parameters.closures
     q = on_arrays(segregation_velocity_scale, 1.0, 1.0, _f64(pressure), cl.cB,
                   m.grain_density, m.gravity)
-    return q / diffusivity_law(1.0, 1.0, cl.cA)
+    return q / diffusivity_law.py_func(1.0, 1.0, cl.cA)
 
 
 def reference_state(parameters: Parameters) -> tuple[float, float, float]:
@@ -264,7 +264,7 @@ def reference_state(parameters: Parameters) -> tuple[float, float, float]:
     """
     m, c = parameters.material, parameters.cell
     gd0 = c.u0 / parameters.depth
-    d0 = mean_diameter_law(c.phi_mean, m.d_large, m.size_ratio)
+    d0 = mean_diameter_law.py_func(c.phi_mean, m.d_large, m.size_ratio)
     return gd0, d0, c.p0
 
 
