@@ -138,7 +138,7 @@ def ensure_built() -> Path | None:
         return path
     if aot.failed_marker().exists():
         return None
-    print("segen: compiling the run's kernels ahead of time (once, about 20 s)...",
+    print("segen: compiling the run's kernels ahead of time (once, about 10 s)...",
           file=sys.stderr, flush=True)
     try:
         return build()
