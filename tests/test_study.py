@@ -119,8 +119,11 @@ def test_solver_error_survives_a_process_boundary():
 
 def test_killed_sweep_loses_and_recomputes_nothing(tmp_path):
     f = tmp_path / "s.toml"
+    # runs of a few tenths of a second (400 cells, rtol 1e-8), so that the sweep can be
+    # killed between the first finished file and the last: 24-cell runs take 10 ms
     f.write_text(MINI.replace('kind = "paper"', 'kind = "generic"').replace(
-        "mu0 = [0.5, 0.8]", "mu0 = [0.5, 0.65, 0.8]").replace("check_cells = 48\n", ""))
+        "mu0 = [0.5, 0.8]", "mu0 = [0.5, 0.65, 0.8]").replace("check_cells = 48\n", "")
+        .replace("cells = 24", "cells = 400").replace("rtol = 1e-6", "rtol = 1e-8"))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "segen.cli", "sweep", str(f), "-o", str(out), "--jobs", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
