@@ -188,13 +188,15 @@ def test_every_run_option_has_one_flag_and_one_run_key():
 def test_console_fast_exit_keeps_output_and_status(tmp_path):
     """After `run` the console script ends with os._exit: its buffered output (a file,
     not a terminal) must be complete, and the exit status that of the command."""
+    console = [sys.executable, "-c", "from segen.cli import console; console()"]
     out = tmp_path / "out.json"
     with out.open("w") as fh:
-        r = subprocess.run([sys.executable, "-m", "segen.cli", "run", "--cells", "30", "--json",
-                            "-q"], stdout=fh, stderr=subprocess.PIPE, text=True, timeout=300)
+        r = subprocess.run([*console, "run", "--cells", "30", "--json", "-q"], stdout=fh,
+                           stderr=subprocess.PIPE, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert json.loads(out.read_text())["n_cells"] == 30
-    bad = segen("run", "--cells", "1")
+    bad = subprocess.run([*console, "run", "--cells", "1"], capture_output=True, text=True,
+                         timeout=300)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "n_cells" in bad.stderr
-    info = segen("info")
+    info = subprocess.run([*console, "info"], capture_output=True, text=True, timeout=300)
     assert info.returncode == 0 and "mu1" in info.stdout

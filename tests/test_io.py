@@ -73,3 +73,18 @@ def test_runs_are_classic_netcdf_and_netcdf4_files_still_read(tmp_path):
         netcdf_engine(tmp_path / "text.nc")
     with pytest.raises(InputError, match="cannot read"):
         netcdf_engine(tmp_path / "missing.nc")
+
+
+def test_what_classic_netcdf_cannot_hold_is_written_as_netcdf4(tmp_path):
+    from segen.errors import InputError
+    from segen.io import netcdf_engine
+
+    big = xr.Dataset({"count": ("x", np.array([1, 2**40], dtype=np.int64))})
+    path = save(big, tmp_path / "big.nc")
+    assert netcdf_engine(path) == "h5netcdf"  # int64 beyond int32: not classic
+    assert load(path)["count"].values.tolist() == [1, 2**40]
+    small = xr.Dataset({"count": ("x", np.array([1, 2], dtype=np.int64))})
+    assert netcdf_engine(save(small, tmp_path / "small.nc")) == "scipy"
+    (tmp_path / "cdf5.nc").write_bytes(b"CDF\x05" + bytes(60))
+    with pytest.raises(InputError, match="CDF-5"):
+        netcdf_engine(tmp_path / "cdf5.nc")

@@ -205,14 +205,37 @@ def _broken_figure() -> Figure:
 
 def test_save_figures_in_parallel_equal_serial(runs: list[xr.Dataset], tmp_path: Path) -> None:
     """Figures drawn in forked processes are the figures drawn here, pixel for pixel,
-    and the PDF (drawn with the PNG's layout) keeps the figure's layout engine."""
-    def tasks(folder: Path) -> list[plotting.FigureTask]:
-        return [plotting.FigureTask(plotting.space_time_figure, folder / "fig1", (runs[1],)),
-                plotting.FigureTask(plotting.energetics_figure, folder / "fig2", (runs,)),
-                plotting.FigureTask(plotting.scaling_figure, folder / "fig3", (_rows(),))]
+    and the PDF (drawn with the PNG's layout) keeps the figure's layout engine.
 
-    serial = plotting.save_figures(tasks(tmp_path / "serial"), jobs=1)
-    parallel = plotting.save_figures(tasks(tmp_path / "parallel"), jobs=2)
+    Drawn in a fresh process: this test process may have threads left by other tests
+    (Dask), and save_figures then draws serially, on purpose."""
+    import json
+    import subprocess
+    import sys
+
+    (tmp_path / "rows.json").write_text(json.dumps(_rows()))
+    script = f"""
+import json, threading
+from pathlib import Path
+from segen import plotting
+rows = json.loads(Path({str(tmp_path / "rows.json")!r}).read_text())
+out = Path({str(tmp_path / "parallel")!r})
+assert threading.active_count() == 1
+paths = plotting.save_figures(
+    [plotting.FigureTask(plotting.scaling_figure, out / "fig3", (rows,)),
+     plotting.FigureTask(plotting.scaling_figure, out / "fig3t", (rows,),
+                         dict(pe_sr_key="Pe_sr_tangent"))], jobs=2)
+print(json.dumps([[str(p) for p in ps] for ps in paths]))
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    parallel = [[Path(p) for p in ps] for ps in json.loads(r.stdout.splitlines()[-1])]
+    serial = plotting.save_figures(  # here, one after the other
+        [plotting.FigureTask(plotting.scaling_figure, tmp_path / "serial" / "fig3",
+                             (_rows(),)),
+         plotting.FigureTask(plotting.scaling_figure, tmp_path / "serial" / "fig3t",
+                             (_rows(),), dict(pe_sr_key="Pe_sr_tangent"))], jobs=1)
     assert [[p.name for p in ps] for ps in parallel] == [[p.name for p in ps] for ps in serial]
     for ps, pp in zip(serial, parallel, strict=True):
         png_s, png_p = imread(ps[0]), imread(pp[0])
@@ -228,6 +251,9 @@ def test_save_figures_reports_a_failing_figure(runs: list[xr.Dataset], tmp_path:
     """A figure that cannot be drawn raises its error; the others are still written."""
     tasks = [plotting.FigureTask(_broken_figure, tmp_path / "broken"),
              plotting.FigureTask(plotting.space_time_figure, tmp_path / "fig1", (runs[0],))]
-    with pytest.raises(ValueError, match="no data"):
-        plotting.save_figures(tasks, jobs=2)
-    assert (tmp_path / "fig1.png").exists() and (tmp_path / "fig1.pdf").exists()
+    for jobs in (1, 2):
+        for f in tmp_path.glob("fig1.*"):
+            f.unlink()
+        with pytest.raises(ValueError, match="no data"):
+            plotting.save_figures(tasks, jobs=jobs)
+        assert (tmp_path / "fig1.png").exists() and (tmp_path / "fig1.pdf").exists()

@@ -295,3 +295,14 @@ def test_paper_study_end_to_end_at_low_resolution(tmp_path):
     assert {p.stem for p in (out / "figures").glob("*.png")} == {
         "fig1_space_time", "fig2_energetics", "fig3_scaling", "fig3_scaling_tangent",
         "resolution"}
+
+
+def test_a_check_at_the_runs_own_resolution_is_the_run(tmp_path):
+    """check_cells = cells: each run and its check are one file, computed once."""
+    f = tmp_path / "same.toml"
+    f.write_text(MINI.replace("check_cells = 48", "check_cells = 24"))
+    study = load_study(f)
+    result = run_study(study, tmp_path / "out", jobs=2)
+    assert not result.failed and len(result.rows) == len(result.check_rows) == 2
+    assert [r["slug"] for r in result.rows] == [r["slug"] for r in result.check_rows]
+    assert len(list((tmp_path / "out" / "runs").glob("*.nc"))) == 2

@@ -40,7 +40,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-__all__ = ["call", "twins", "module_path", "failed_marker", "TWINS", "SOURCES"]
+__all__ = ["call", "twins", "module_path", "failed_marker", "source_key", "KEY", "TWINS",
+           "SOURCES"]
 
 #: The compiled functions that a run calls from Python: (the module of segen whose
 #: namespace the call looks them up in, name).
@@ -59,7 +60,9 @@ _signatures: dict[str, str] = {}  # name -> repr(_describe(args)) the twin was b
 _building = False
 
 
-def _key() -> str:
+def source_key() -> str:
+    """Hash of the compiled modules' sources as they are on disk now, with numba's,
+    numpy's and Python's versions (the name of a build of the twins)."""
     import numba
     import numpy
 
@@ -72,25 +75,40 @@ def _key() -> str:
     return h.hexdigest()[:16]
 
 
-def _directory() -> Path:
+#: The key of the code this process runs: taken when the compiled modules are first
+#: imported (they import this module first), so that a source saved later, while the
+#: process runs, neither selects nor names twins of code it does not have.
+KEY = source_key()
+
+
+def _directory() -> Path | None:
+    """Where the twins live: ``$SEGEN_AOT_DIR``, the package's ``__pycache__`` if it
+    can be written, else ``~/.cache/segen``; None if none can be told."""
     env = os.environ.get("SEGEN_AOT_DIR")
     if env:
         return Path(env)
     here = Path(__file__).parent / "__pycache__"
     if os.access(here if here.exists() else here.parent, os.W_OK):
         return here
-    return Path.home() / ".cache" / "segen"
+    try:
+        return Path.home() / ".cache" / "segen"
+    except (RuntimeError, KeyError):  # no home directory to be found
+        return None
 
 
-def module_path() -> Path:
-    """Where the twins of the current sources are (or would be) [path]."""
-    return _directory() / f"segen_twins_{_key()}{sysconfig.get_config_var('EXT_SUFFIX')}"
+def module_path() -> Path | None:
+    """Where the twins of this process's code are (or would be) [path]; None if there
+    is no place for them."""
+    folder = _directory()
+    if folder is None:
+        return None
+    return folder / f"segen_twins_{KEY}{sysconfig.get_config_var('EXT_SUFFIX')}"
 
 
-def failed_marker() -> Path:
-    """The file that records a failed build of the current sources' twins."""
+def failed_marker() -> Path | None:
+    """The file that records a failed build of this code's twins."""
     path = module_path()
-    return path.with_name(path.name.split(".")[0] + ".failed")
+    return None if path is None else path.with_name(path.name.split(".")[0] + ".failed")
 
 
 def twins() -> Any:
@@ -104,8 +122,8 @@ def twins() -> Any:
     if _module is _UNSET:
         _module = None
         path = module_path()
-        sidecar = path.with_name(path.name.split(".")[0] + ".json")
-        if path.exists() and sidecar.exists():
+        sidecar = None if path is None else path.with_name(path.name.split(".")[0] + ".json")
+        if path is not None and sidecar is not None and path.exists() and sidecar.exists():
             import importlib.machinery
             import importlib.util
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from . import aot
 
-__all__ = ["build", "ensure_built"]
+__all__ = ["build", "ensure_built", "BuildSkipped"]
 
 
 def _forwarder(target: Any, n_args: int) -> Callable[..., Any]:
@@ -28,13 +28,41 @@ def _forwarder(target: Any, n_args: int) -> Callable[..., Any]:
     return namespace["forward"]
 
 
+class BuildSkipped(RuntimeError):
+    """The twins are not built now (no place for them, or another process builds them)."""
+
+
+def _place() -> Path:
+    path = aot.module_path()
+    if path is None:
+        raise BuildSkipped("no folder for them (set SEGEN_AOT_DIR)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BuildSkipped(f"cannot create {path.parent} ({e.strerror or e})") from None
+    if not os.access(path.parent, os.W_OK):
+        raise BuildSkipped(f"{path.parent} cannot be written")
+    return path
+
+
+def _record_failure() -> None:
+    marker = aot.failed_marker()
+    try:
+        if marker is not None:
+            marker.touch()
+    except OSError:  # a folder that cannot be written was refused before: nothing to keep
+        pass
+
+
 def build(*, quiet: bool = True) -> Path:
-    """Compile the twins of the current sources (if they are not built yet).
+    """Compile the twins of this process's code (if they are not built yet).
 
     The argument types are those of a real run: a short run (20 cells) goes through
     the just-in-time compiled functions first (compiling them if needed), then again
-    with each of :data:`TWINS` wrapped to record its arguments, and each is exported
-    with the signature of the overload that call used.
+    with each of :data:`segen.aot.TWINS` wrapped to record its arguments, and each is
+    exported with the signature of the overload that call used. One build at a time
+    per folder (a lock file); the files are renamed into place, so a reader never sees
+    a partial one.
 
     Parameters
     ----------
@@ -48,13 +76,35 @@ def build(*, quiet: bool = True) -> Path:
 
     Raises
     ------
+    BuildSkipped
+        If there is no folder that can be written, another process is building the
+        twins, or the sources on disk are not the code this process runs (they were
+        saved after it imported them: the twins would be named for code they do not
+        contain).
     Exception
         Whatever the build raised (no compiler, no setuptools); a marker file then
         keeps :func:`ensure_built` from trying again for these sources.
     """
-    path = aot.module_path()
+    import fcntl
+
+    path = _place()
     if path.exists():
         return path
+    if aot.source_key() != aot.KEY:
+        raise BuildSkipped("the sources changed since this process imported them; "
+                           "build from a new process")
+    with open(path.with_name(path.name.split(".")[0] + ".lock"), "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise BuildSkipped("another process is building them") from None
+        if path.exists():  # built while this process waited for the lock
+            return path
+        return _build(path, quiet)
+
+
+def _build(path: Path, quiet: bool) -> Path:
+    """The build itself, into ``path`` (its folder exists and is writable)."""
     import importlib
 
     import numba
@@ -96,7 +146,6 @@ def build(*, quiet: bool = True) -> Path:
         if missing:
             raise RuntimeError(f"the run did not call {', '.join(missing)}")
         name = path.name.split(".")[0]
-        path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
             cc = CC(name)
             cc.output_dir = tmp
@@ -114,10 +163,11 @@ def build(*, quiet: bool = True) -> Path:
             # atomic, the types first: a concurrent build writes the same files
             os.replace(sidecar, path.with_name(sidecar.name))
             os.replace(built, path)
-        aot.failed_marker().unlink(missing_ok=True)
+        marker = aot.failed_marker()
+        if marker is not None:
+            marker.unlink(missing_ok=True)
     except Exception:
-        aot.failed_marker().parent.mkdir(parents=True, exist_ok=True)
-        aot.failed_marker().touch()
+        _record_failure()
         raise
     finally:
         aot._building = False
@@ -128,20 +178,30 @@ def build(*, quiet: bool = True) -> Path:
 def ensure_built() -> Path | None:
     """:func:`build` unless built, disabled (``SEGEN_AOT=0``) or failed before.
 
-    Returns the module's path, or None (the run then uses the JIT kernels); a failed
-    build prints one line to stderr and is not retried for these sources.
+    Returns the module's path, or None (the run then uses the JIT kernels). A build
+    that fails prints one line to stderr and is not retried for these sources; one
+    that is skipped (:class:`BuildSkipped`: no writable folder, another process
+    building, sources changed) says nothing.
     """
     if os.environ.get("SEGEN_AOT") == "0":
         return None
-    path = aot.module_path()
+    path, marker = aot.module_path(), aot.failed_marker()
+    if path is None or marker is None:
+        return None
     if path.exists():
         return path
-    if aot.failed_marker().exists():
+    if marker.exists():
+        return None
+    try:
+        _place()
+    except BuildSkipped:
         return None
     print("segen: compiling the run's kernels ahead of time (once, about 10 s)...",
           file=sys.stderr, flush=True)
     try:
         return build()
+    except BuildSkipped:
+        return None
     except Exception as e:  # noqa: BLE001 - optional: the JIT kernels do the same work
         print(f"segen: ahead-of-time compilation failed ({type(e).__name__}: {e}); the "
               "just-in-time kernels are used", file=sys.stderr)

@@ -236,10 +236,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .aot_build import ensure_built
     from .simulation import run_summary, simulate
 
-    ensure_built()  # once: later runs start without numba's set-up (segen.aot)
     config = read_toml(args.config, "config file") if args.config else {}
     overrides = {k: getattr(args, k) for k in (*_PARAMETER_FLAGS, *RUN_KEYS)}
     prm, options = run_config(config, overrides)
+    ensure_built()  # once, for valid input: later runs skip numba's set-up (segen.aot)
     bar = None
     progress = None
     if not (args.quiet or args.json) and sys.stderr.isatty():
@@ -322,8 +322,9 @@ def _cmd_compile() -> int:
     from .aot_build import build
 
     start = time.perf_counter()
-    if aot.module_path().exists():
-        print(f"already compiled; ahead-of-time twins: {aot.module_path()}")
+    path = aot.module_path()
+    if path is not None and path.exists():
+        print(f"already compiled; ahead-of-time twins: {path}")
         return 0
     try:
         path = build(quiet=True)
@@ -450,18 +451,19 @@ def console() -> None:
     """Entry point of the ``segen`` console script: :func:`main`, then exit.
 
     After ``segen run`` (and ``segen info``) the process ends with ``os._exit`` once
-    its output is flushed: the interpreter's teardown of numpy, numba and their
-    modules takes 0.08 - 0.15 s here, a fifth of a short run's process, and those
-    commands leave nothing that teardown would finish (no worker processes or
-    threads, no open files: every file is written atomically before the command
-    returns). Every other command exits normally.
+    its output is flushed, unless a tracer or profiler is installed: the interpreter's
+    teardown of numpy, numba and their modules takes 0.08 - 0.15 s here, a fifth of a
+    short run's process, and those commands leave nothing that teardown would finish
+    (no worker processes or threads, no open files: every file is written atomically
+    before the command returns). Every other command exits normally.
     """
     import logging
 
     argv = sys.argv[1:]
     status = main(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    if command not in FAST_EXIT_COMMANDS:
+    watched = sys.gettrace() is not None or sys.getprofile() is not None  # coverage, profilers
+    if command not in FAST_EXIT_COMMANDS or watched:
         sys.exit(status)
     logging.shutdown()
     try:
@@ -473,4 +475,5 @@ def console() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    console()
+    # `python -m segen.cli` exits normally (profilers and tools that save at exit)
+    sys.exit(main())

@@ -35,6 +35,21 @@ __all__ = ["save", "load", "parameters_of", "summary_of", "atomic_write_text", "
 #: The engine and format :func:`save` writes with (classic netCDF, 64-bit offsets).
 WRITE_ENGINE: Final = "scipy"
 WRITE_FORMAT: Final = "NETCDF3_64BIT"
+#: Largest variable the classic format holds [bytes]: its size field is 32-bit signed.
+CLASSIC_MAX_BYTES: Final = 2**31 - 4
+
+
+def _fits_classic(ds: xr.Dataset) -> bool:
+    """True if classic netCDF holds every variable of ``ds`` exactly: below 2 GiB, and
+    integers within int32 (the classic format has no 64-bit integers)."""
+    for v in ds.variables.values():
+        if v.nbytes >= CLASSIC_MAX_BYTES:
+            return False
+        if v.dtype.kind in "iu" and v.dtype.itemsize > 4 and v.size:
+            lo, hi = int(v.values.min()), int(v.values.max())
+            if lo < -(2**31) or hi > 2**31 - 1:
+                return False
+    return True
 
 
 def netcdf_engine(path: str | os.PathLike[str]) -> str:
@@ -61,8 +76,11 @@ def netcdf_engine(path: str | os.PathLike[str]) -> str:
             head = fh.read(8)
     except OSError as e:
         raise InputError(f"{str(path)!r}: cannot read ({e.strerror or e})") from None
-    if head[:3] == b"CDF" and head[3:4] in (b"\x01", b"\x02", b"\x05"):
+    if head[:3] == b"CDF" and head[3:4] in (b"\x01", b"\x02"):
         return "scipy"
+    if head[:4] == b"CDF\x05":  # CDF-5 (64-bit data): neither scipy nor HDF5 reads it
+        raise InputError(f"{str(path)!r}: a CDF-5 netCDF file, which segen cannot read; "
+                         "convert it to netCDF-4 (nccopy -k nc4)")
     if head == b"\x89HDF\r\n\x1a\n":
         return "h5netcdf"
     raise InputError(f"{str(path)!r}: not a readable netCDF file (neither classic netCDF nor HDF5)")
@@ -86,6 +104,10 @@ def _clean_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
 def save(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     """Write a run to classic netCDF (64-bit offset, :data:`WRITE_FORMAT`) atomically.
 
+    A Dataset that the classic format cannot hold exactly (a variable of 2 GiB or
+    more, as 3-D ``segen budget -o`` densities can be, or integers beyond int32) is
+    written as netCDF-4 (h5netcdf) instead; :func:`load` reads either.
+
     Parameters
     ----------
     ds : xarray.Dataset
@@ -108,7 +130,10 @@ def save(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        out.to_netcdf(tmp, engine=WRITE_ENGINE, format=WRITE_FORMAT)
+        if _fits_classic(out):
+            out.to_netcdf(tmp, engine=WRITE_ENGINE, format=WRITE_FORMAT)
+        else:
+            out.to_netcdf(tmp, engine="h5netcdf")
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -527,7 +527,8 @@ def save_figures(tasks: Sequence[FigureTask], jobs: int = 1) -> list[list[Path]]
     figure of the paper study (PNG and PDF, constrained layout); the figures are
     independent, so they are drawn in parallel. The processes are forked, inheriting
     the imported plotting modules (a fresh interpreter would spend about 2 s importing
-    them); where fork is not the platform's safe choice (anything but Linux), or with
+    them); where fork is not the platform's safe choice (anything but Linux, or a
+    process with other threads running), or with
     ``jobs = 1``, the figures are drawn here, one after the other.
 
     Parameters
@@ -547,9 +548,23 @@ def save_figures(tasks: Sequence[FigureTask], jobs: int = 1) -> list[list[Path]]
     Exception
         What drawing a figure raised; the other figures are still finished first.
     """
+    import threading
+
     jobs = max(1, min(int(jobs), len(tasks)))
-    if jobs == 1 or not sys.platform.startswith("linux"):
-        return [t.run() for t in tasks]
+    # Forking a process with other threads running (a notebook's, Dask's) can leave the
+    # child waiting forever on a lock one of them held: fork only a single thread.
+    if jobs == 1 or not sys.platform.startswith("linux") or threading.active_count() > 1:
+        done: list[list[Path]] = []
+        error: Exception | None = None
+        for t in tasks:  # as in parallel: every figure that can be drawn is written
+            try:
+                done.append(t.run())
+            except Exception as e:  # noqa: BLE001 - raised below, after the others
+                error = error or e
+                done.append([])
+        if error is not None:
+            raise error
+        return done
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 

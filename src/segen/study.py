@@ -365,10 +365,8 @@ def run_many(
                 results[k] = done
         sess.total += len(specs)
         sess.finished += len(specs) - len(todo)
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=desc, unit="run",
-                   disable=None)
+        bar = _progress_bar(total=len(specs), initial=len(specs) - len(todo), desc=desc,
+                            unit="run", disable=None)
         try:
             if todo and dask:
                 run_dask(specs, todo, folder, dask, results, bar, sess, deadline)
@@ -381,6 +379,17 @@ def run_many(
             bar.close()
             remove_temporaries(folder)
     return [r for r in results if r is not None]
+
+
+def _progress_bar(**kwargs: Any) -> Any:
+    """A tqdm bar without tqdm's monitor thread (a thread that outlives the bar and
+    would keep the report from forking its figure processes, segen.plotting)."""
+    from tqdm import tqdm
+
+    class Bar(tqdm):
+        monitor_interval = 0
+
+    return Bar(**kwargs)
 
 
 def _cost_hint(spec: RunSpec) -> float:
@@ -462,13 +471,13 @@ def run_study(study: Study, output: str | os.PathLike[str], *, jobs: int | None 
         # The runs and their resolution checks in one call: the workers start once (each
         # start costs about a second of imports and loading the compiled code), and the
         # longest runs, the checks at the finer grid, go first, keeping every core busy.
-        everything = run_many([*study.runs, *study.check_runs], out / "runs", jobs=jobs,
-                              dask=dask, max_wall_time=max_wall_time,
-                              desc=f"{study.name} runs"
-                              + (" + resolution checks" if study.check_runs else ""))
-    if len(everything) != len(study.runs) + len(study.check_runs):
-        raise RuntimeError("run_many returned fewer results than runs")  # never: one each
-    results, check_results = everything[:len(study.runs)], everything[len(study.runs):]
+        # A check at the study's own resolution is the run itself: one file, run once.
+        unique = list({s.slug: s for s in [*study.runs, *study.check_runs]}.values())
+        done = {r["slug"]: r for r in run_many(
+            unique, out / "runs", jobs=jobs, dask=dask, max_wall_time=max_wall_time,
+            desc=f"{study.name} runs" + (" + resolution checks" if study.check_runs else ""))}
+    results = [done[s.slug] for s in study.runs]
+    check_results = [done[s.slug] for s in study.check_runs]
     rows = _identified([r for r in results if not r.get("failed")], study.runs)
     check_rows = _identified([r for r in check_results if not r.get("failed")],
                              study.check_runs)
