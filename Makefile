@@ -9,12 +9,16 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
+# `segen compile`: the kernels compiled once at install (numba's cache and the run's
+# ahead-of-time twins, segen.aot) rather than inside the first run or test
 $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q -e .
+	$(BIN)/segen compile
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/segen compile
 	touch $@ $(VENV)/.installed
 
 $(VENV)/.installed-dem: pyproject.toml | $(BIN)/python

@@ -315,24 +315,40 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 
 def _cmd_compile() -> int:
-    """Compile every kernel a run uses and the run's ahead-of-time twins (segen.aot)."""
+    """Compile the kernels a run uses (numba's cache), then the run's ahead-of-time
+    twins (segen.aot); the twins are optional, so a failure to build them is reported
+    and the exit status stays 0."""
     import time
 
     from . import aot
-    from .aot_build import build
+    from .aot_build import BuildSkipped, build
+    from .parameters import paper_parameters
+    from .simulation import run_summary
 
     start = time.perf_counter()
-    path = aot.module_path()
-    if path is not None and path.exists():
-        print(f"already compiled; ahead-of-time twins: {path}")
-        return 0
+    aot._building = True  # through the numba functions, not the twins: fill numba's cache
     try:
-        path = build(quiet=True)
-    except Exception as e:  # noqa: BLE001 - optional: say why, the JIT kernels still work
-        print(f"segen: the just-in-time kernels are compiled; the ahead-of-time twins "
-              f"could not be built ({type(e).__name__}: {e})", file=sys.stderr)
-        return 1
-    print(f"compiled in {time.perf_counter() - start:.1f} s; ahead-of-time twins: {path}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the 20-cell grid's cell Peclet number
+            run_summary(paper_parameters(0.8, 2.5), n_cells=20, rtol=1e-5)
+    finally:
+        aot._building = False
+    print(f"kernels compiled (numba's cache) in {time.perf_counter() - start:.1f} s")
+    path = aot.module_path()
+    if os.environ.get("SEGEN_AOT") == "0":
+        print("ahead-of-time twins: not built (SEGEN_AOT=0)")
+    elif path is not None and path.exists():
+        print(f"ahead-of-time twins: already built, {path}")
+    else:
+        start = time.perf_counter()
+        try:
+            path = build(quiet=True)
+            print(f"ahead-of-time twins built in {time.perf_counter() - start:.1f} s: {path}")
+        except BuildSkipped as e:
+            print(f"ahead-of-time twins: not built ({e}); runs use the kernels above")
+        except Exception as e:  # noqa: BLE001 - optional: the JIT kernels do the same work
+            print(f"segen: the ahead-of-time twins could not be built ({type(e).__name__}: "
+                  f"{e}); runs use the just-in-time kernels", file=sys.stderr)
     return 0
 
 
