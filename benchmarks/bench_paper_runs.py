@@ -240,8 +240,12 @@ def main(argv: list[str] | None = None) -> int:
     import os
     import platform
 
+    from segen import aot
+
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.1f}; python {platform.python_version()}")
+          f"load average {os.getloadavg()[0]:.1f}; python {platform.python_version()}; segen's "
+          "kernels: " + ("ahead-of-time twins (segen.aot)" if aot.twins() is not None
+                         else "numba just-in-time"))
     ratios, worst_b, worst_s, worst_res = [], 0.0, 0.0, 0.0
     tb_all = ts_all = 0.0
     for mu0, R in runs:
