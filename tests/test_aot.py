@@ -113,3 +113,33 @@ def test_disabled_missing_and_failed_builds_fall_back(tmp_path: Path,
     assert capsys.readouterr().err == ""
     assert not list(tmp_path.glob("*.so")) and list(tmp_path.glob("*.failed"))
     aot._module = aot._UNSET
+
+
+def test_builds_that_must_not_happen_are_skipped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                 capsys: pytest.CaptureFixture) -> None:
+    """No folder to write, sources saved since import, another build running: skipped,
+    silently, with nothing written, and the run uses the JIT functions."""
+    import fcntl
+
+    monkeypatch.delenv("SEGEN_AOT", raising=False)
+    monkeypatch.setenv("SEGEN_AOT_DIR", "/proc/segen-cannot-be-created")
+    assert aot_build.ensure_built() is None
+    with pytest.raises(aot_build.BuildSkipped, match="cannot create"):
+        aot_build.build()
+    monkeypatch.setenv("SEGEN_AOT_DIR", str(tmp_path))
+    monkeypatch.setattr(aot, "source_key", lambda: "edited-since-import")
+    with pytest.raises(aot_build.BuildSkipped, match="sources changed"):
+        aot_build.build()
+    monkeypatch.undo()
+    monkeypatch.delenv("SEGEN_AOT", raising=False)
+    monkeypatch.setenv("SEGEN_AOT_DIR", str(tmp_path))
+    path = aot.module_path()
+    assert path is not None
+    with open(path.with_name(path.name.split(".")[0] + ".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # as a concurrent build holds it
+        with pytest.raises(aot_build.BuildSkipped, match="another process"):
+            aot_build.build()
+        assert aot_build.ensure_built() is None
+    assert capsys.readouterr().err.count("failed") == 0
+    assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.failed"))
+    aot._module = aot._UNSET
