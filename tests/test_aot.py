@@ -30,7 +30,7 @@ def twin_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         mp.delenv("SEGEN_AOT", raising=False)
         path = aot_build.build()
         assert path.parent == folder and path.exists()
-    aot._module = aot._UNSET
+    aot.forget()
     return folder
 
 
@@ -38,9 +38,9 @@ def twin_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def with_twins(twin_dir: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     monkeypatch.setenv("SEGEN_AOT_DIR", str(twin_dir))
     monkeypatch.delenv("SEGEN_AOT", raising=False)
-    aot._module = aot._UNSET
+    aot.forget()
     yield twin_dir
-    aot._module = aot._UNSET
+    aot.forget()
 
 
 def _runs() -> list[tuple[dict, object]]:
@@ -98,7 +98,7 @@ def test_disabled_missing_and_failed_builds_fall_back(tmp_path: Path,
     monkeypatch.setenv("SEGEN_AOT", "0")
     assert aot_build.ensure_built() is None and aot.twins() is None
     monkeypatch.delenv("SEGEN_AOT")
-    aot._module = aot._UNSET
+    aot.forget()
     assert aot.twins() is None  # nothing built in this folder
     import numba.pycc
 
@@ -112,7 +112,7 @@ def test_disabled_missing_and_failed_builds_fall_back(tmp_path: Path,
     assert aot_build.ensure_built() is None  # remembered: not tried again for these sources
     assert capsys.readouterr().err == ""
     assert not list(tmp_path.glob("*.so")) and list(tmp_path.glob("*.failed"))
-    aot._module = aot._UNSET
+    aot.forget()
 
 
 def test_builds_that_must_not_happen_are_skipped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
@@ -142,4 +142,4 @@ def test_builds_that_must_not_happen_are_skipped(tmp_path: Path, monkeypatch: py
         assert aot_build.ensure_built() is None
     assert capsys.readouterr().err.count("failed") == 0
     assert not list(tmp_path.glob("*.so")) and not list(tmp_path.glob("*.failed"))
-    aot._module = aot._UNSET
+    aot.forget()

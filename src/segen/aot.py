@@ -37,11 +37,13 @@ import platform
 import sys
 import sysconfig
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["call", "twins", "module_path", "failed_marker", "source_key", "KEY", "TWINS",
-           "SOURCES"]
+__all__ = ["call", "twins", "module_path", "failed_marker", "source_key", "describe", "bypassed",
+           "forget", "KEY", "TWINS", "SOURCES"]
 
 #: The compiled functions that a run calls from Python: (the module of segen whose
 #: namespace the call looks them up in, name).
@@ -56,7 +58,7 @@ SOURCES = ("jit", "rheology", "segregation", "model", "energetics", "bdf", "step
 
 _UNSET: Any = object()
 _module: Any = _UNSET
-_signatures: dict[str, str] = {}  # name -> repr(_describe(args)) the twin was built for
+_signatures: dict[str, str] = {}  # name -> repr(describe(args)) the twin was built for
 _building = False
 
 
@@ -143,7 +145,25 @@ def twins() -> Any:
     return _module
 
 
-def _describe(x: Any) -> Any:
+@contextmanager
+def bypassed() -> Iterator[None]:
+    """Inside, :func:`call` goes to the numba functions (to fill numba's cache, or to
+    record the argument types a build exports)."""
+    global _building
+    before, _building = _building, True
+    try:
+        yield
+    finally:
+        _building = before
+
+
+def forget() -> None:
+    """Look the twins up again at the next call (after a build, or a new folder)."""
+    global _module
+    _module = _UNSET
+
+
+def describe(x: Any) -> Any:
     """What a compiled function's argument conversion depends on, as plain values.
 
     Arrays by dtype, dimensions and C order; numbers by their numpy dtype; tuples by
@@ -155,7 +175,7 @@ def _describe(x: Any) -> Any:
     if isinstance(x, np.ndarray):
         return ("array", x.dtype.str, x.ndim, bool(x.flags.c_contiguous))
     if isinstance(x, tuple):
-        return (type(x).__name__, tuple(_describe(v) for v in x))
+        return (type(x).__name__, tuple(describe(v) for v in x))
     if isinstance(x, (bool, int, float, np.generic)):
         return np.asarray(x).dtype.str
     return type(x).__qualname__
@@ -175,6 +195,6 @@ def call(function: Any, *args: Any) -> Any:
     mod = twins()
     if mod is not None:
         name = function.py_func.__name__
-        if _signatures.get(name) == repr(_describe(args)):
+        if _signatures.get(name) == repr(describe(args)):
             return getattr(mod, name)(*args)
     return function(*args)

@@ -123,15 +123,14 @@ def _build(path: Path, quiet: bool) -> Path:
         def record(*args: Any) -> Any:
             if key not in seen:
                 seen[key] = tuple(numba.typeof(a) for a in args)
-                described[key[1]] = repr(aot._describe(args))
+                described[key[1]] = repr(aot.describe(args))
             return d(*args)
         record.py_func = d.py_func  # type: ignore[attr-defined]
         return record
 
     originals = {key: getattr(mods[key[0]], key[1]) for key in aot.TWINS}
-    aot._building = True
     try:
-        with warnings.catch_warnings():
+        with aot.bypassed(), warnings.catch_warnings():  # through the numba functions
             warnings.simplefilter("ignore")
             prm = paper_parameters(0.8, 2.5)
             run_summary(prm, n_cells=20, rtol=1e-5)  # compile or load, unrecorded
@@ -169,9 +168,7 @@ def _build(path: Path, quiet: bool) -> Path:
     except Exception:
         _record_failure()
         raise
-    finally:
-        aot._building = False
-    aot._module = aot._UNSET  # look it up again
+    aot.forget()  # look it up again
     return path
 
 

@@ -326,13 +326,9 @@ def _cmd_compile() -> int:
     from .simulation import run_summary
 
     start = time.perf_counter()
-    aot._building = True  # through the numba functions, not the twins: fill numba's cache
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the 20-cell grid's cell Peclet number
-            run_summary(paper_parameters(0.8, 2.5), n_cells=20, rtol=1e-5)
-    finally:
-        aot._building = False
+    with aot.bypassed(), warnings.catch_warnings():  # numba's functions: fill its cache
+        warnings.simplefilter("ignore")  # the 20-cell grid's cell Peclet number
+        run_summary(paper_parameters(0.8, 2.5), n_cells=20, rtol=1e-5)
     print(f"kernels compiled (numba's cache) in {time.perf_counter() - start:.1f} s")
     path = aot.module_path()
     if os.environ.get("SEGEN_AOT") == "0":
