@@ -42,6 +42,12 @@ All are checked against the semi-analytic steady state
 Comparison column, timed once: scipy's LSODA with ``lband``/``uband`` on the
 baseline right-hand side (``--no-lsoda`` leaves it out).
 
+Throughput (the last table): ``segen.simulate_many`` runs ``--throughput-copies``
+copies of the paper runs at 100 and at 200 cells on one worker process per core, and
+the table gives runs per second of wall clock for the whole call, the workers'
+start-up included, beside the runs per second of one process doing the same runs one
+after the other.
+
 Each run is timed ``--repeat`` times (process CPU time, which on a shared machine
 is far steadier than wall time, and equal to it on an idle one: all solvers here are
 single-threaded; the CVODE worker times itself the same way), the solvers in a
@@ -59,6 +65,7 @@ import statistics
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -603,6 +610,45 @@ def cvode_survey(worker: CvodeWorker, settings: list[str], runs: Any, N: int, rt
     return 0
 
 
+def throughput_table(runs: Any, cells: list[int], rtol: float, atol: float, t_end: float,
+                     copies: int) -> None:
+    """Runs per second of ``segen.simulate_many`` over all cores, whole calls (wall clock).
+
+    Each batch is ``copies`` copies of the paper runs at one grid, to ``th = t_end``,
+    on one worker process per core; the time is the whole call, the workers' start-up
+    (a fresh interpreter each, loading the compiled kernels from the cache) included.
+    Beside it, one process: the same runs one after the other through
+    ``run_summary`` (what each worker does), CPU time.
+    """
+    import os
+
+    from segen.cell.simulation import run_summary
+    from segen.laws.parameters import paper_parameters
+    from segen.study.batch import simulate_many
+
+    jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    prms = [paper_parameters(mu0, R) for mu0, R in runs]
+    print(f"\nthroughput: segen.simulate_many, {copies} x {len(prms)} paper runs a batch, "
+          f"{jobs} worker processes (spawned: start-up included), rtol = {rtol:g}, "
+          f"atol = {atol:g}, to th = {t_end:g}; wall clock of the whole call")
+    print(f"{'cells':>6} {'runs':>5} {'wall [s]':>9} {'runs/s':>8} {'failed':>6} "
+          f"{'1 process runs/s':>17} {'speed-up':>8}")
+    for n in cells:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t0 = time.process_time()
+            for p in prms:
+                run_summary(p, n_cells=n, rtol=rtol, atol=atol, t_max=t_end)
+            serial = len(prms) / (time.process_time() - t0)
+        batch = prms * copies
+        t0 = time.perf_counter()
+        res = simulate_many(batch, n_cells=n, rtol=rtol, atol=atol, t_max=t_end, jobs=jobs)
+        wall = time.perf_counter() - t0
+        failed = sum(r.get("status") == "failed" for r in res)
+        print(f"{n:6d} {len(batch):5d} {wall:9.2f} {len(batch) / wall:8.1f} {failed:6d} "
+              f"{serial:17.1f} {len(batch) / wall / serial:8.2f}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=int, default=200)
@@ -625,6 +671,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cvode-quad-errcon", action="store_true",
                     help="the whole task's quadratures in CVODE's error test (default: not)")
     ap.add_argument("--runs", type=int, default=None, help="only the first RUNS paper runs")
+    ap.add_argument("--throughput-copies", type=int, default=10,
+                    help="copies of the paper runs in each batch of the throughput table "
+                         "(0: no throughput table)")
+    ap.add_argument("--throughput-cells", default="100,200",
+                    help="grids of the throughput table (comma-separated)")
     args = ap.parse_args(argv)
 
     import os
@@ -796,9 +847,12 @@ def main(argv: list[str] | None = None) -> int:
               f"time {agree['int']:.1e}; the same stop (steady or t_max) in "
               f"{int(agree['same_stop'])} of {len(whole)} runs; largest budget residual at "
               f"that time: CVODE {agree['res']:.1e}, segen {agree['res_sg']:.1e}")
-    print(f"load average at the end {os.getloadavg()[0]:.1f} (start {load0:.1f})")
     if worker is not None:
         worker.close()
+    if args.throughput_copies > 0:
+        throughput_table(runs, [int(c) for c in args.throughput_cells.split(",")], rtol, atol,
+                         t_end, args.throughput_copies)
+    print(f"load average at the end {os.getloadavg()[0]:.1f} (start {load0:.1f})")
     ok = all(v <= 1e-4 for v in worst.values()) and d_jac <= 1e-5 and d_rhs <= 1e-12
     if not ok:
         print("FAILED: a steady E_gp is more than 1e-4 from the exact value (or a run "

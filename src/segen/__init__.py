@@ -36,6 +36,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "paper_parameters": ("segen.laws.parameters", "paper_parameters"),
     "Parameters": ("segen.laws.parameters", "Parameters"),
     "simulate": ("segen.cell.simulation", "simulate"),
+    "simulate_many": ("segen.study.batch", "simulate_many"),
     "steady_state": ("segen.cell.steady", "steady_state"),
     "save": ("segen.core.io", "save"),
     "open": ("segen.core.io", "load"),

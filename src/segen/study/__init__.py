@@ -2,7 +2,8 @@
 
 Holds the study itself (:mod:`~segen.study.studies`: loading, running, the result),
 the executor that survives kills, crashes and full disks
-(:mod:`~segen.study.executor`), power-law fits with intervals
+(:mod:`~segen.study.executor`), many runs' summaries at once on every core
+(:mod:`~segen.study.batch`), power-law fits with intervals
 (:mod:`~segen.study.fits`), the figures (:mod:`~segen.study.plotting`) and the report
 (:mod:`~segen.study.report`).
 
