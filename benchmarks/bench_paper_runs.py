@@ -376,7 +376,7 @@ def segen_run(mu0: float, R: float, N: int, rtol: float, atol: float,
 KERNELS = {
     "rhs": "right-hand side (stepper._rhs_cb -> model._rhs_into)",
     "solve": "banded solve (banded.band_solve_33)",
-    "jac": "banded Jacobian (stepper._jacobian_cb -> model._jacobian_kernel, copied into J)",
+    "jac": "banded Jacobian (stepper._jacobian_cb -> model._jacobian_into)",
     "lu": "banded LU of I - cJ (banded.band_lu_into)",
     "energetics": "budget terms (stepper._rates_cb -> energetics._rate_kernel_into)",
     "step": "step bookkeeping: prediction, 2 dense outputs, D update and rescale, "

@@ -22,6 +22,7 @@ is that of the adjacent cell.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
@@ -262,7 +263,6 @@ class ShearCell:
         self.a_phi = self.depth / c.u0
         self._sqrt_rho_p = np.sqrt(m.grain_density / self.pressure)
         self._stress_top = c.mu0 * c.p0
-        self._jac_pattern = self._band_pattern()
         cl = parameters.closures
         vcode, vlaws = law_inputs("velocity", cl.segregation_velocity, parameters)
         dcode, dlaws = law_inputs("diffusivity", cl.diffusivity, parameters)
@@ -360,8 +360,12 @@ class ShearCell:
         """
         return _jacobian_kernel(np.asarray(y, dtype=np.float64), self.kernel_inputs)
 
-    def _band_pattern(self) -> tuple[IndexArray, IndexArray, IndexArray]:
-        """Rows, columns and band-storage rows of the Jacobian's nonzero entries [1]."""
+    @functools.cached_property
+    def _jac_pattern(self) -> tuple[IndexArray, IndexArray, IndexArray]:
+        """Rows, columns and band-storage rows of the Jacobian's nonzero entries [1].
+
+        Only scipy's integrators need it (a sparse Jacobian), so it is made on first use.
+        """
         n = self.n_unknowns
         lo, up = self.bandwidth
         rows, cols, slots = [], [], []
@@ -600,14 +604,23 @@ def _rhs_into(y, k_in, tau, du, seg, dif, dy):
 
 @jit
 def _jacobian_kernel(y, k_in):
-    """Banded Jacobian (3 sub-, 3 super-diagonals) from the face derivatives.
+    """Banded Jacobian (3 sub-, 3 super-diagonals), a new (7, 2N) array (:func:`_jacobian_into`)."""
+    ab = np.empty((7, y.size))
+    _jacobian_into(y, k_in, ab)
+    return ab
+
+
+@jit
+def _jacobian_into(y, k_in, ab):
+    """Banded Jacobian (3 sub-, 3 super-diagonals) from the face derivatives, into ``ab``.
 
     Face k lies between cell k - 1 (L, below) and cell k (R, above). For each face the
     stress and flux depend on (uh, phi) of L and R through the shear rate
     ``gd = u0 (uh_R - uh_L) / spacing`` and ``phi_f``, ``dphi/dz``. Row j of the
     Jacobian is ``a_u [dtau_{j+1} - dtau_j] / dz`` for uh and
     ``-a_phi [dJ_{j+1} - dJ_j] / dz`` for phi. Wall faces have one neighbour; the
-    wall fluxes are zero.
+    wall fluxes are zero. ``ab`` (7, 2N) is overwritten: the compiled run loop passes its
+    own Jacobian array, so no array is allocated and copied per evaluation.
     """
     faces, slopes = _face_kernel(y, k_in, True)
     D = faces.diffusivity
@@ -617,7 +630,7 @@ def _jacobian_kernel(y, k_in):
     u0, dz = k_in.u0, k_in.dz
     au, ap = k_in.a_u / dz, -k_in.a_phi / dz
     up = 3
-    ab = np.zeros((7, 2 * N))
+    ab[:, :] = 0.0
     for k in range(N + 1):
         spacing = 0.5 * dz if (k == 0 or k == N) else dz
         g_u = u0 / spacing
@@ -651,4 +664,3 @@ def _jacobian_kernel(y, k_in):
                 ab[up + ru - cp, cp] += sign * au * tp
                 ab[up + rp - cu, cu] += sign * ap * fu
                 ab[up + rp - cp, cp] += sign * ap * fp
-    return ab

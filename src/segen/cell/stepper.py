@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from segen.cell.energetics import RATES, _rate_kernel_into
-from segen.cell.model import ShearCell, _jacobian_kernel, _rhs_into
+from segen.cell.model import ShearCell, _jacobian_into, _rhs_into
 from segen.core.jit import jit
 from segen.integrate.engine import BandedProblem, Callbacks, integrate_banded
 from segen.integrate.protocol import Integration, SignChange, SteadyCriterion
@@ -62,8 +62,8 @@ def _rhs_cb(y, args, out):
 
 @jit
 def _jacobian_cb(y, args, J):
-    """The banded Jacobian (3, 3) into ``J`` (:func:`segen.cell.model._jacobian_kernel`)."""
-    J[:, :] = _jacobian_kernel(y, args.kernel_inputs)
+    """The banded Jacobian (3, 3) into ``J`` (:func:`segen.cell.model._jacobian_into`)."""
+    _jacobian_into(y, args.kernel_inputs, J)
 
 
 @jit
