@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import warnings
 
 import pytest
@@ -10,6 +11,7 @@ import segen
 from segen.cell.simulation import run_summary
 from segen.core.errors import InputError
 from segen.laws.parameters import paper_parameters
+from segen.study import batch
 
 OPTIONS = dict(n_cells=20, rtol=1e-5, t_max=50.0)
 
@@ -24,8 +26,11 @@ def _numbers(summary):
     return {k: v for k, v in summary.items() if k not in ("wall_time_s", "warnings")}
 
 
-@pytest.mark.parametrize("jobs", [1, 2])
-def test_summaries_equal_run_summary_to_the_last_bit(jobs):
+@pytest.mark.parametrize("jobs, start", [(1, None), (2, "fork"), (2, "spawn")])
+def test_summaries_equal_run_summary_to_the_last_bit(jobs, start, monkeypatch):
+    if start is not None:  # both ways of starting the workers, whichever this process allows
+        monkeypatch.setattr(batch, "pool_context",
+                            lambda jobs: multiprocessing.get_context(start))
     prms = [paper_parameters(0.8, 2.5), paper_parameters(0.5, 1.25), paper_parameters(1.2, 2.0)]
     out = segen.simulate_many(prms, jobs=jobs, **OPTIONS)
     assert [_numbers(s) for s in out] == [_numbers(s) for s in _serial(prms)]

@@ -52,7 +52,6 @@ import json
 import logging
 import math
 import re
-import sys
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,6 +63,7 @@ from numpy.typing import NDArray
 
 from segen.core.errors import InputError
 from segen.core.jit import jit
+from segen.core.processes import fork_is_safe
 from segen.dem.dump import STRESS_COLUMNS, Snapshot, SnapshotLocation, index_dump, read_snapshot
 
 __all__ = [
@@ -822,20 +822,13 @@ def _window_task(task: tuple[list[int], bool]) -> dict[str, Any]:
     return _window(_WORK[0], _WORK[1], task[0], task[1])
 
 
-def _can_fork(jobs: int) -> bool:
-    import threading
-
-    # a child forked while another thread holds a lock can wait on it forever
-    return jobs > 1 and sys.platform.startswith("linux") and threading.active_count() == 1
-
-
 def _run(fn: Any, tasks: Sequence[Any], jobs: int) -> Iterator[Any]:
     """``fn`` over ``tasks``, results in order; forked workers if ``jobs > 1``.
 
     At most ``2 jobs`` tasks are in flight, so finished results wait in memory only
     while an earlier one is still running.
     """
-    if not _can_fork(jobs) or len(tasks) < 2:
+    if not fork_is_safe(jobs) or len(tasks) < 2:
         for t in tasks:
             yield fn(t)
         return
@@ -1205,7 +1198,7 @@ def _coarse_grain(
     tasks = [(list(range(w * window, (w + 1) * window)), True) for w in range(n_win)]
     # the snapshots after the last full window are still checked (and give heights)
     tasks += [([k], False) for k in range(n_win * window, n_snap)]
-    if _can_fork(jobs):
+    if fork_is_safe(jobs):
         source.forget()  # the workers read their own snapshots
         _warm_up()
     acc: dict[str, list[FloatArray]] = {}

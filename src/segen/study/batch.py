@@ -21,6 +21,7 @@ from typing import Any
 from segen.cell.options import RunOptions
 from segen.cell.simulation import run_summary
 from segen.core.errors import InputError
+from segen.core.processes import pool_context
 from segen.integrate.protocol import SolverError
 from segen.laws.parameters import Parameters
 
@@ -97,9 +98,13 @@ def simulate_many(
 
     Notes
     -----
-    The workers are started with the ``spawn`` method (a fresh interpreter each, which
-    loads segen's compiled kernels from numba's cache: about a second of start-up per
-    worker, paid once per call). The runs are sent in chunks (about four per worker),
+    On Linux, from a process with one thread, the workers are forked
+    (:func:`segen.core.processes.fork_is_safe`): the first run is made in this process,
+    which loads the compiled kernels, and the forked workers inherit them, so a call
+    starts in milliseconds. Elsewhere they are spawned (a fresh interpreter each, which
+    loads the kernels from numba's cache: about a second of start-up per worker, paid
+    once per call; a script then needs the ``if __name__ == "__main__":`` guard). The
+    runs are sent in chunks (about four per worker),
     so the cost of sending a run and its result is small against the run itself. The
     numbers are those of :func:`segen.cell.simulation.run_summary` for the same
     arguments, to the last bit: the processes run the same compiled code on the same
@@ -124,14 +129,20 @@ def simulate_many(
             if progress is not None:
                 progress(len(out), total)
         return out
-    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     jobs = min(jobs, total)
-    size = max(1, -(-total // (4 * jobs)))  # ceil: about four chunks per worker
-    chunks = [(runs[i:i + size], opts) for i in range(0, total, size)]
+    ctx = pool_context(jobs)
     results: list[BatchRun] = []
-    ctx = multiprocessing.get_context("spawn")
+    if ctx.get_start_method() == "fork":
+        # The first run here: it loads the compiled kernels into this process, which
+        # the forked workers then inherit instead of each loading them again.
+        results.append(_one_run(runs[0], opts))
+        if progress is not None:
+            progress(1, total)
+    rest = runs[len(results):]
+    size = max(1, -(-len(rest) // (4 * jobs)))  # ceil: about four chunks per worker
+    chunks = [(rest[i:i + size], opts) for i in range(0, len(rest), size)]
     with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
         for part in pool.map(_chunk, chunks):
             results.extend(part)
