@@ -43,10 +43,9 @@ Comparison column, timed once: scipy's LSODA with ``lband``/``uband`` on the
 baseline right-hand side (``--no-lsoda`` leaves it out).
 
 Throughput (the last table): ``segen.simulate_many`` runs ``--throughput-copies``
-copies of the paper runs at 100 and at 200 cells on one worker process per core, and
-the table gives runs per second of wall clock for the whole call, the workers'
-start-up included, beside the runs per second of one process doing the same runs one
-after the other.
+copies of the paper runs at 100 and at 200 cells, in one process and on one worker
+process per core, and the table gives runs per second of wall clock for each whole
+call, the workers' start-up included.
 
 Each run is timed ``--repeat`` times (process CPU time, which on a shared machine
 is far steadier than wall time, and equal to it on an idle one: all solvers here are
@@ -65,7 +64,6 @@ import statistics
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -615,38 +613,36 @@ def throughput_table(runs: Any, cells: list[int], rtol: float, atol: float, t_en
     """Runs per second of ``segen.simulate_many`` over all cores, whole calls (wall clock).
 
     Each batch is ``copies`` copies of the paper runs at one grid, to ``th = t_end``,
-    on one worker process per core; the time is the whole call, the workers' start-up
-    (a fresh interpreter each, loading the compiled kernels from the cache) included.
-    Beside it, one process: the same runs one after the other through
-    ``run_summary`` (what each worker does), CPU time.
+    on one worker process per core (forked where safe, else spawned); the time is the
+    whole call, the workers' start-up included. Beside it, the same batch in one
+    process (``jobs=1``: the runs one after the other in the calling process, as each
+    worker makes them), timed the same way, right before.
     """
     import os
 
-    from segen.cell.simulation import run_summary
     from segen.laws.parameters import paper_parameters
     from segen.study.batch import simulate_many
 
     jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     prms = [paper_parameters(mu0, R) for mu0, R in runs]
     print(f"\nthroughput: segen.simulate_many, {copies} x {len(prms)} paper runs a batch, "
-          f"{jobs} worker processes (spawned: start-up included), rtol = {rtol:g}, "
-          f"atol = {atol:g}, to th = {t_end:g}; wall clock of the whole call")
-    print(f"{'cells':>6} {'runs':>5} {'wall [s]':>9} {'runs/s':>8} {'failed':>6} "
-          f"{'1 process runs/s':>17} {'speed-up':>8}")
+          f"rtol = {rtol:g}, atol = {atol:g}, to th = {t_end:g}; wall clock of the whole "
+          f"call, on {jobs} worker processes (forked where safe, else spawned; start-up "
+          "included) and in 1 process")
+    print(f"{'cells':>6} {'runs':>5} {'1 process [s]':>13} {'runs/s':>7} "
+          f"{f'{jobs} processes [s]':>15} {'runs/s':>7} {'speed-up':>8} {'failed':>6}")
     for n in cells:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            t0 = time.process_time()
-            for p in prms:
-                run_summary(p, n_cells=n, rtol=rtol, atol=atol, t_max=t_end)
-            serial = len(prms) / (time.process_time() - t0)
         batch = prms * copies
-        t0 = time.perf_counter()
-        res = simulate_many(batch, n_cells=n, rtol=rtol, atol=atol, t_max=t_end, jobs=jobs)
-        wall = time.perf_counter() - t0
-        failed = sum(r.get("status") == "failed" for r in res)
-        print(f"{n:6d} {len(batch):5d} {wall:9.2f} {len(batch) / wall:8.1f} {failed:6d} "
-              f"{serial:17.1f} {len(batch) / wall / serial:8.2f}", flush=True)
+        wall = {}
+        failed = 0
+        for j in (1, jobs):
+            t0 = time.perf_counter()
+            res = simulate_many(batch, n_cells=n, rtol=rtol, atol=atol, t_max=t_end, jobs=j)
+            wall[j] = time.perf_counter() - t0
+            failed = max(failed, sum(r.get("status") == "failed" for r in res))
+        print(f"{n:6d} {len(batch):5d} {wall[1]:13.2f} {len(batch) / wall[1]:7.1f} "
+              f"{wall[jobs]:15.2f} {len(batch) / wall[jobs]:7.1f} "
+              f"{wall[1] / wall[jobs]:8.2f} {failed:6d}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
