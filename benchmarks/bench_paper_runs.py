@@ -42,6 +42,11 @@ All are checked against the semi-analytic steady state
 Comparison column, timed once: scipy's LSODA with ``lband``/``uband`` on the
 baseline right-hand side (``--no-lsoda`` leaves it out).
 
+Throughput (the last table): ``segen.simulate_many`` runs ``--throughput-copies``
+copies of the paper runs at 100 and at 200 cells, in one process and on one worker
+process per core, and the table gives runs per second of wall clock for each whole
+call, the workers' start-up included.
+
 Each run is timed ``--repeat`` times (process CPU time, which on a shared machine
 is far steadier than wall time, and equal to it on an idle one: all solvers here are
 single-threaded; the CVODE worker times itself the same way), the solvers in a
@@ -369,7 +374,7 @@ def segen_run(mu0: float, R: float, N: int, rtol: float, atol: float,
 KERNELS = {
     "rhs": "right-hand side (stepper._rhs_cb -> model._rhs_into)",
     "solve": "banded solve (banded.band_solve_33)",
-    "jac": "banded Jacobian (stepper._jacobian_cb -> model._jacobian_kernel, copied into J)",
+    "jac": "banded Jacobian (stepper._jacobian_cb -> model._jacobian_into)",
     "lu": "banded LU of I - cJ (banded.band_lu_into)",
     "energetics": "budget terms (stepper._rates_cb -> energetics._rate_kernel_into)",
     "step": "step bookkeeping: prediction, 2 dense outputs, D update and rescale, "
@@ -603,6 +608,43 @@ def cvode_survey(worker: CvodeWorker, settings: list[str], runs: Any, N: int, rt
     return 0
 
 
+def throughput_table(runs: Any, cells: list[int], rtol: float, atol: float, t_end: float,
+                     copies: int) -> None:
+    """Runs per second of ``segen.simulate_many`` over all cores, whole calls (wall clock).
+
+    Each batch is ``copies`` copies of the paper runs at one grid, to ``th = t_end``,
+    on one worker process per core (forked where safe, else spawned); the time is the
+    whole call, the workers' start-up included. Beside it, the same batch in one
+    process (``jobs=1``: the runs one after the other in the calling process, as each
+    worker makes them), timed the same way, right before.
+    """
+    import os
+
+    from segen.laws.parameters import paper_parameters
+    from segen.study.batch import simulate_many
+
+    jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    prms = [paper_parameters(mu0, R) for mu0, R in runs]
+    print(f"\nthroughput: segen.simulate_many, {copies} x {len(prms)} paper runs a batch, "
+          f"rtol = {rtol:g}, atol = {atol:g}, to th = {t_end:g}; wall clock of the whole "
+          f"call, on {jobs} worker processes (forked where safe, else spawned; start-up "
+          "included) and in 1 process")
+    print(f"{'cells':>6} {'runs':>5} {'1 process [s]':>13} {'runs/s':>7} "
+          f"{f'{jobs} processes [s]':>15} {'runs/s':>7} {'speed-up':>8} {'failed':>6}")
+    for n in cells:
+        batch = prms * copies
+        wall = {}
+        failed = 0
+        for j in (1, jobs):
+            t0 = time.perf_counter()
+            res = simulate_many(batch, n_cells=n, rtol=rtol, atol=atol, t_max=t_end, jobs=j)
+            wall[j] = time.perf_counter() - t0
+            failed = max(failed, sum(r.get("status") == "failed" for r in res))
+        print(f"{n:6d} {len(batch):5d} {wall[1]:13.2f} {len(batch) / wall[1]:7.1f} "
+              f"{wall[jobs]:15.2f} {len(batch) / wall[jobs]:7.1f} "
+              f"{wall[1] / wall[jobs]:8.2f} {failed:6d}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=int, default=200)
@@ -625,6 +667,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cvode-quad-errcon", action="store_true",
                     help="the whole task's quadratures in CVODE's error test (default: not)")
     ap.add_argument("--runs", type=int, default=None, help="only the first RUNS paper runs")
+    ap.add_argument("--throughput-copies", type=int, default=10,
+                    help="copies of the paper runs in each batch of the throughput table "
+                         "(0: no throughput table)")
+    ap.add_argument("--throughput-cells", default="100,200",
+                    help="grids of the throughput table (comma-separated)")
     args = ap.parse_args(argv)
 
     import os
@@ -796,9 +843,12 @@ def main(argv: list[str] | None = None) -> int:
               f"time {agree['int']:.1e}; the same stop (steady or t_max) in "
               f"{int(agree['same_stop'])} of {len(whole)} runs; largest budget residual at "
               f"that time: CVODE {agree['res']:.1e}, segen {agree['res_sg']:.1e}")
-    print(f"load average at the end {os.getloadavg()[0]:.1f} (start {load0:.1f})")
     if worker is not None:
         worker.close()
+    if args.throughput_copies > 0:
+        throughput_table(runs, [int(c) for c in args.throughput_cells.split(",")], rtol, atol,
+                         t_end, args.throughput_copies)
+    print(f"load average at the end {os.getloadavg()[0]:.1f} (start {load0:.1f})")
     ok = all(v <= 1e-4 for v in worst.values()) and d_jac <= 1e-5 and d_rhs <= 1e-12
     if not ok:
         print("FAILED: a steady E_gp is more than 1e-4 from the exact value (or a run "
