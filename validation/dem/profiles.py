@@ -36,6 +36,25 @@ def frames(path):
         yield int(lines[0]), np.array([ln.split() for ln in lines[8:]], float)
 
 
+def plate_rows(path):
+    """The numeric rows of ``plate.txt``, the first of each step, in order.
+
+    A run resumed from a restart file and still going has the header again and the
+    restart's step twice (``segen dem`` tidies the table when the run ends).
+    """
+    rows, seen = [], set()
+    for line in open(path):
+        fields = line.split()
+        try:
+            values = [float(v) for v in fields]
+        except ValueError:
+            continue  # a header
+        if values and values[0] not in seen:
+            seen.add(values[0])
+            rows.append(values)
+    return np.array(rows, ndmin=2)
+
+
 def profiles(folder, s_from=None, s_to=None, dz=0.5):
     try:
         r = json.load(open(f"{folder}/run.json"))
@@ -47,7 +66,7 @@ def profiles(folder, s_from=None, s_to=None, dz=0.5):
     n = r["numbers"]
     u0, dt, gap = n["plate_velocity"], n["timestep"], r["config"]["gap"]
     lx, ly = n["Lx"], n["Ly"]
-    plate = np.loadtxt(f"{folder}/plate.txt", skiprows=1, ndmin=2)
+    plate = plate_rows(f"{folder}/plate.txt")
     steps, data = zip(*frames(f"{folder}/dumps/particles.dump"), strict=True)
     strain = np.array(steps) * dt * u0 / gap
     end = strain[-1]
