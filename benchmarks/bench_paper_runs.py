@@ -377,8 +377,8 @@ KERNELS = {
     "jac": "banded Jacobian (stepper._jacobian_cb -> model._jacobian_into)",
     "lu": "banded LU of I - cJ (banded.band_lu_into)",
     "energetics": "budget terms (stepper._rates_cb -> energetics._rate_kernel_into)",
-    "step": "step bookkeeping: prediction, 2 dense outputs, D update and rescale, "
-            "order norms (engine)",
+    "step": "step bookkeeping: prediction, D update and rescale, order norms, the "
+            "quadrature's difference array (engine)",
 }
 
 
@@ -388,14 +388,14 @@ def segen_counts(summ: dict[str, Any], ds: Any) -> dict[str, int]:
     ``nfev``, ``njev``, ``nlu`` and ``n_steps`` are the solver statistics the Dataset
     records (``ds.attrs["solver"]``, also in the summary). A Newton iteration is one
     right-hand side and one solve; two right-hand sides choose the first step and
-    precede no solve. The budget terms are evaluated once at th = 0, three times a step
-    (the Lobatto nodes inside and at the end of the step) and once per output time
+    precede no solve. The budget terms are evaluated once at th = 0, once a step (at its
+    end: the engine integrates them by the step's BDF formula) and once per output time
     (``ds.time`` less th = 0 and the end state); the phase time's root finding (about
     ten evaluations, from Python) is not counted.
     """
     n_time = int(ds.sizes["time"])
     return dict(rhs=int(summ["nfev"]), solve=int(summ["nfev"]) - 2, jac=int(summ["njev"]),
-                lu=int(summ["nlu"]), energetics=1 + 3 * int(summ["n_steps"]) + max(n_time - 2, 0),
+                lu=int(summ["nlu"]), energetics=1 + int(summ["n_steps"]) + max(n_time - 2, 0),
                 step=int(summ["n_steps"]))
 
 
@@ -421,7 +421,6 @@ def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
         _ALPHA,
         _ERROR_CONST,
         _GAMMA,
-        _dense_into,
         _order_norms,
         _predict_into,
         _update_D,
@@ -456,13 +455,15 @@ def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
             _rates_cb(y, args, out)
 
     @njit
-    def loop_step(D, order, t, h, atol, rtol, v, m):
+    def loop_step(D, Dq, order, t, h, atol, rtol, v, m):
+        dq = np.zeros(Dq.shape[1])
         for i in range(m):
             _predict_into(D, order, _GAMMA, _ALPHA, atol, rtol, v[0], v[1], v[2])
-            _dense_into(D, t, h, order, t - 0.3 * h, v[3])
-            _dense_into(D, t, h, order, t - 0.7 * h, v[3])
             _update_D(D, v[4], order)
-            change_D(D, order, 1.1 if i % 2 == 0 else 1.0 / 1.1)
+            _update_D(Dq, dq, order)
+            factor = 1.1 if i % 2 == 0 else 1.0 / 1.1
+            change_D(D, order, factor)
+            change_D(Dq, order, factor)
             _order_norms(D, order, _ERROR_CONST, v[2])
 
     prm = paper_parameters(0.8, 2.5)
@@ -486,6 +487,8 @@ def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
     b = model.rhs(0.0, bdf.y) * c
     x = np.empty(n)
     D = bdf.D.copy()
+    Dq = np.zeros((D.shape[0], 16))  # the budget terms' integrals and |integrals|
+    Dq[1] = 1e-3
     v = np.zeros((5, n))
     runs = {
         "rhs": lambda m: loop_rhs(bdf.y, args, out, m),
@@ -493,7 +496,7 @@ def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
         "jac": lambda m: loop_jac(bdf.y, args, J.copy(), m),
         "lu": lambda m: loop_lu(J, c, LU, piv, m),
         "energetics": lambda m: loop_rates(bdf.y, args, rates, m),
-        "step": lambda m: loop_step(D, order, bdf.t, h, atol, rtol, v, m),
+        "step": lambda m: loop_step(D, Dq, order, bdf.t, h, atol, rtol, v, m),
     }
     costs = {}
     for name, run in runs.items():

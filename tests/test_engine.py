@@ -92,7 +92,13 @@ def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band():
         slow.n_steps, slow.nfev, slow.njev, slow.nlu)
     np.testing.assert_allclose(fast.t, slow.t, rtol=1e-12)
     np.testing.assert_allclose(fast.y, slow.y, rtol=1e-9, atol=1e-14)
-    np.testing.assert_allclose(fast.integrals, slow.integrals, rtol=1e-9, atol=1e-14)
+    # Two quadratures of the same integrands on the same steps: the engine's BDF formula
+    # (quadrature components) and the reference's Lobatto rule on its dense output. Each
+    # is within its integration error of the exact integrals (the engine's: 1e-7 in
+    # test_the_engine_integrates_a_band_other_than_the_cells_exactly), so they agree to
+    # the order of the tolerance, not to the last bits.
+    scale = slow.abs_integrals[-1]
+    assert np.all(np.abs(fast.integrals - slow.integrals) <= 10 * 1e-8 * scale)
 
 
 def _imports(path: Path) -> set[str]:

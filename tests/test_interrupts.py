@@ -89,24 +89,33 @@ def test_killing_a_sweep_in_its_figure_phase_leaves_no_process_and_no_partial_fi
         finished_study, sig, status):
     study, out = finished_study
     figures = out / "figures"
-    for f in figures.glob("*") if figures.exists() else []:
-        f.unlink()  # every figure the kill leaves must be this sweep's, whole
-    proc = _segen("sweep", str(study), "-o", str(out), "--jobs", "2")
-    try:
-        me = _cmdline(proc.pid)
+    # The figure phase lasts a second or two: a sweep that draws its figures faster than
+    # this test sees its figure processes is not killed in that phase and tells
+    # nothing, so it is tried again (at most five times), never counted as a pass.
+    for _attempt in range(5):
+        for f in figures.glob("*") if figures.exists() else []:
+            f.unlink()  # every figure the kill leaves must be this sweep's, whole
+        proc = _segen("sweep", str(study), "-o", str(out), "--jobs", "2")
+        try:
+            me = _cmdline(proc.pid)
 
-        def drawing() -> list[int]:  # the forked figure processes: the same command line
-            return [p for p in _children(proc.pid) if _cmdline(p) == me]
+            def drawing(proc=proc, me=me) -> list[int]:  # the forked figure processes:
+                return [p for p in _children(proc.pid) if _cmdline(p) == me]  # same command
 
-        _wait_for(lambda: len(drawing()) >= 2 or proc.poll() is not None,
-                  what="the figure processes")
-        assert proc.poll() is None, "the sweep ended before its figures could be met"
-        kids = _children(proc.pid)
-        os.kill(proc.pid, sig)
-        _, err = proc.communicate(timeout=60)  # returns: no child holds stdout/stderr open
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+            _wait_for(lambda proc=proc: len(drawing()) >= 2 or proc.poll() is not None,
+                      what="the figure processes")
+            if proc.poll() is not None:
+                proc.communicate(timeout=60)
+                continue  # the sweep ended before its figures could be met
+            kids = _children(proc.pid)
+            os.kill(proc.pid, sig)
+            _, err = proc.communicate(timeout=60)  # returns: no child holds stdout/stderr
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+        break
+    else:
+        pytest.fail("in five sweeps the figure processes were never met before the end")
     assert proc.returncode == status, err
     _wait_for(lambda: not _alive(kids), timeout=10.0, what="the figure processes to exit")
     if sig != signal.SIGKILL:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bdf_reference import BandedBDF, reference_steady_test
-from segen.cell.energetics import rate_vector
+from segen.cell.energetics import RATES, energy_change, rate_vector
 from segen.cell.model import ShearCell
 from segen.cell.simulation import simulate
 from segen.cell.stepper import run_shear_cell
@@ -69,11 +69,22 @@ def test_compiled_loop_takes_the_steps_of_banded_bdf():
     np.testing.assert_array_equal(fast.t[:-1], slow.t[:-1])  # the requested outputs
     assert fast.t[-1] == pytest.approx(slow.t[-1], rel=1e-6)
     np.testing.assert_allclose(fast.y, slow.y, rtol=1e-6, atol=1e-9)
-    # the step-end integrals are the same Lobatto rule, and at output times both
-    # integrate the cubic through the step's nodes (segen.integrate.protocol)
+    # The integrals: the engine's BDF quadrature (one evaluation a step) against the
+    # reference's Lobatto rule on its dense output, two quadratures of the same steps,
+    # agree to the order of the tolerance (rtol 1e-6)...
     scale = slow.abs_integrals[-1]
-    assert np.all(np.abs(fast.integrals[:-1] - slow.integrals[:-1]) <= 1e-8 * scale)
-    np.testing.assert_allclose(fast.integrals[-1], slow.integrals[-1], rtol=1e-6)  # end time
+    assert np.all(np.abs(fast.integrals - slow.integrals) <= 10 * 1e-6 * scale)
+    # ...and the engine's closes the GPE budget, whose energy is linear in the state,
+    # to the Newton iteration's residual: int (Psi_gps - Psi_gpd) dt = E_gp(t) - E_gp(0)
+    dE = energy_change(model, fast.y, fast.y[0])[:, 0]
+    k_gps, k_gpd = RATES.index("Psi_gps"), RATES.index("Psi_gpd")
+    gp = fast.integrals[:, k_gps] - fast.integrals[:, k_gpd]
+    gp_scale = fast.abs_integrals[:, k_gps] + fast.abs_integrals[:, k_gpd]
+    assert np.all(np.abs(gp - dE) <= 1e-9 * gp_scale[-1])
+    # the Lobatto rule of the reference closes it only to its quadrature error
+    gp_ref = slow.integrals[:, k_gps] - slow.integrals[:, k_gpd]
+    assert np.max(np.abs(gp - dE)) < np.max(np.abs(gp_ref - energy_change(
+        model, slow.y, slow.y[0])[:, 0]))
     assert fast.crossings["phase"] == pytest.approx(slow.crossings["phase"], rel=1e-8)
     assert len(fast.crossings["phase"]) == 1
     # the budget terms kept at the outputs are those of the recorded states

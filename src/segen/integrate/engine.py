@@ -6,8 +6,12 @@ banded (``kl`` sub- and ``ku`` super-diagonals) with scipy's BDF algorithm
 modification of Shampine & Reichelt 1997, Newton iterations with a frozen Jacobian),
 step for step, with the Newton matrix ``I - c J`` in band storage and factorised by
 the compiled banded LU of :mod:`segen.integrate.banded`. The step loop itself is
-compiled, and after each step it records what :mod:`segen.integrate.protocol`
-defines (quadrature of the integrands, outputs, sign changes, the steady test).
+compiled. The integrands (a model's budget terms) are integrated by the same BDF
+formula, as quadrature components outside the error test, one evaluation a step
+(:func:`_quadrature_step`; as CVODES integrates quadratures), so that the integral of
+the rate of an energy linear in the state equals its change up to the Newton
+iteration's residual. After each step the loop records what
+:mod:`segen.integrate.protocol` defines (outputs, sign changes, the steady test).
 Python is touched at the start, at a sign change to locate, at the end, and (with a
 progress callback or a wall-clock limit) once per output time, never once per step.
 
@@ -52,15 +56,12 @@ from numpy.typing import NDArray
 from segen.core.jit import jit
 from segen.integrate.banded import band_factor_into, band_solve_into, lu_width
 from segen.integrate.protocol import (
-    LOBATTO_NODES,
     Integration,
     SignChange,
     SolverError,
     SteadyCriterion,
-    lobatto_step,
     locate_sign_change,
     new_checkpoints,
-    partial_integrals_into,
     sign_change_candidate,
     steady_test,
 )
@@ -152,9 +153,11 @@ class Workspace(NamedTuple):
 
     ``D`` (MAX_ORDER + 3, n): the difference array; ``J`` (kl + ku + 1, n): the banded
     Jacobian; ``LU`` (n, 2 kl + ku + 2) and ``piv`` (n,): the factors of ``I - c J``;
-    ``y``, ``y_old``: the state after and before the last step; ``nodes`` (4, m): the
-    integrands at the Lobatto nodes of the last step (row 0 the previous step end);
-    ``acc``, ``acc_abs`` (m,): the integrals to ``t``.
+    ``y``, ``y_old``: the state after and before the last step; ``nodes`` (2, m): the
+    integrands at the previous step end and at the last one; ``acc``, ``acc_abs`` (m,):
+    the integrals of the integrands and of their absolute values to ``t``; ``Dq``
+    (MAX_ORDER + 3, 2 m) and ``dq`` (2 m,): the difference array of those integrals
+    (integrals first, then those of the absolute values) and its last correction.
     """
 
     D: FloatArray
@@ -166,15 +169,17 @@ class Workspace(NamedTuple):
     nodes: FloatArray
     acc: FloatArray
     acc_abs: FloatArray
+    Dq: FloatArray
+    dq: FloatArray
 
 
 class Scratch(NamedTuple):
     """The scratch arrays (n,) of a step, allocated by :func:`run_loop` once per call.
 
     The new state, the accumulated Newton correction, the prediction, ``psi``, the
-    error scale, the Newton increment, the right-hand side, ``1 / scale``, and the state
-    at a quadrature node. Allocated in compiled code, as rows of one array, as the
-    compiled run loop always allocated them (no allocation in a step).
+    error scale, the Newton increment, the right-hand side and ``1 / scale``. Allocated
+    in compiled code, as rows of one array, as the compiled run loop always allocated
+    them (no allocation in a step).
     """
 
     y_new: FloatArray
@@ -185,7 +190,6 @@ class Scratch(NamedTuple):
     dy: FloatArray
     f: FloatArray
     inv_scale: FloatArray
-    y_node: FloatArray
 
 
 class Outputs(NamedTuple):
@@ -465,6 +469,7 @@ def _bdf_step(args, s, cnt, ws, sc):
     order = s.order
     if h_abs < min_step:
         change_D(D, order, min_step / h_abs)
+        change_D(ws.Dq, order, min_step / h_abs)
         h_abs = min_step
         s.n_equal_steps = 0
     current_jac = False
@@ -477,6 +482,7 @@ def _bdf_step(args, s, cnt, ws, sc):
         if t_new > t_bound:
             t_new = t_bound
             change_D(D, order, (t_new - t) / h_abs)
+            change_D(ws.Dq, order, (t_new - t) / h_abs)
             s.n_equal_steps = 0
             s.lu_valid = False
         h_abs = t_new - t
@@ -500,6 +506,7 @@ def _bdf_step(args, s, cnt, ws, sc):
         if not converged:
             h_abs *= 0.5
             change_D(D, order, 0.5)
+            change_D(ws.Dq, order, 0.5)
             s.n_equal_steps = 0
             s.lu_valid = False
             cnt.n_rejected += 1
@@ -516,6 +523,7 @@ def _bdf_step(args, s, cnt, ws, sc):
             factor = max(MIN_FACTOR, safety * error_norm ** (-1.0 / (order + 1)))
             h_abs *= factor
             change_D(D, order, factor)
+            change_D(ws.Dq, order, factor)
             s.n_equal_steps = 0
             cnt.n_rejected += 1
             # as scipy: Newton converged, so the old factors are kept (a stale c)
@@ -526,6 +534,7 @@ def _bdf_step(args, s, cnt, ws, sc):
     s.t_old, s.t, s.h_abs = t, t_new, h_abs
     y[:] = y_new
     _update_D(D, d, order)
+    _quadrature_step(args, ws, y, order, c)
     if t_new >= t_bound:
         s.finished = True
     if s.n_equal_steps < order + 1:
@@ -542,6 +551,7 @@ def _bdf_step(args, s, cnt, ws, sc):
     s.order = new_order
     s.h_abs = h_abs * factor
     change_D(D, new_order, factor)
+    change_D(ws.Dq, new_order, factor)
     s.n_equal_steps = 0
     s.lu_valid = False
     return True
@@ -551,35 +561,56 @@ def _bdf_step(args, s, cnt, ws, sc):
 
 
 @jit
-def _quadrature(args, s, ws, sc):
-    """Integrands at the four Lobatto nodes of the last step, and their integrals.
+def _quadrature_step(args, ws, y, order, c):
+    """The integrals over an accepted step, by the step's own BDF formula.
 
-    ``ws.nodes[0]`` holds the previous step end on entry; the two inner nodes come from
-    the dense output, the last from the new state.
+    The integrands r(y) (and their absolute values) are integrated as quadrature
+    components of the system, ``dq/dt = r(y)``, outside the error test and the Newton
+    iteration (as CVODES integrates quadratures): the same prediction from their
+    difference array ``ws.Dq``, the same ``c = h / alpha`` and ``psi``, and a correction
+    that is exact in one evaluation, since r does not depend on q:
+    ``q_new = q_pred + d``, ``d = c r(y_new) - psi``. Applied to an integrand that is the
+    rate of a linear functional of the state, ``r = w . f(y)``, it gives
+    ``w . (y_new - y_old)`` up to the Newton iteration's residual: a budget of an energy
+    linear in the state closes to that residual, not to a quadrature error. ``ws.Dq`` is
+    rescaled with ``ws.D`` at every change of step size and order (:func:`change_D`).
+    The integrands at ``y`` (the new state) are written into ``ws.nodes[1]``.
     """
-    t_old, t_new = s.t_old, s.t
-    h = t_new - t_old
-    nodes = ws.nodes
-    Q = LOBATTO_NODES.size
-    for q in range(1, Q - 1):
-        _dense_into(ws.D, s.t, s.h_abs, s.order, t_old + h * LOBATTO_NODES[q], sc.y_node)
-        integrands_into(sc.y_node, args, nodes[q])
-    integrands_into(ws.y, args, nodes[Q - 1])
-    lobatto_step(nodes, h, ws.acc, ws.acc_abs)
+    Dq, dq, r = ws.Dq, ws.dq, ws.nodes[1]
+    integrands_into(y, args, r)
+    m = r.size
+    a = _ALPHA[order]
+    for i in range(2 * m):
+        psi = 0.0
+        for k in range(1, order + 1):
+            psi += _GAMMA[k] * Dq[k, i]
+        v = r[i] if i < m else abs(r[i - m])
+        dq[i] = c * v - psi / a
+    _update_D(Dq, dq, order)
+    for i in range(m):
+        ws.acc[i] = Dq[0, i]
+        ws.acc_abs[i] = Dq[0, m + i]
 
 
 @jit
 def _outputs(args, s, ws, out):
-    """Record every output time in (t_old, t] (state, integrands, integrals)."""
-    t_old, t_new = s.t_old, s.t
-    h = t_new - t_old
+    """Record every output time in (t_old, t] (state, integrands, integrals).
+
+    The state and the integrals at an output time are the dense outputs of their
+    difference arrays (``ws.D``, ``ws.Dq``); the integrands are evaluated there.
+    """
+    t_new = s.t
     k = s.k_out
+    m = ws.acc.size
     while k < out.times.size and out.times[k] <= t_new:
         tk = out.times[k]
+        q = np.empty(2 * m)
         _dense_into(ws.D, s.t, s.h_abs, s.order, tk, out.y[k])
         integrands_into(out.y[k], args, out.integrands[k])
-        partial_integrals_into(ws.nodes, (tk - t_old) / h, h, ws.acc, ws.acc_abs,
-                               out.integrals[k], out.abs_integrals[k])
+        _dense_into(ws.Dq, s.t, s.h_abs, s.order, tk, q)
+        for i in range(m):
+            out.integrals[k, i] = q[i]
+            out.abs_integrals[k, i] = q[m + i]
         k += 1
     s.k_out = k
 
@@ -612,20 +643,18 @@ def run_loop(args, state, counters, ws, out, watch, steady, checkpoints,
         :data:`CROSSING` (a sign change candidate, to be located by the caller).
     """
     s, cnt, w = state[0], counters[0], watch[0]
-    Q = LOBATTO_NODES.size
-    v = np.empty((9, ws.y.size))
-    sc = Scratch(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], v[8])
+    v = np.empty((8, ws.y.size))
+    sc = Scratch(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7])
     while True:
         ws.y_old[:] = ws.y
+        ws.nodes[0] = ws.nodes[1]
         if not _bdf_step(args, s, cnt, ws, sc):
             return FAILED
-        ws.nodes[0] = ws.nodes[Q - 1]
-        _quadrature(args, s, ws, sc)
         k_before = s.k_out
         _outputs(args, s, ws, out)
         if w.active:
             comp = w.component
-            if sign_change_candidate(ws.nodes[0, comp], ws.nodes[Q - 1, comp], s.t,
+            if sign_change_candidate(ws.nodes[0, comp], ws.nodes[1, comp], s.t,
                                      w.t_min, w.direction):
                 return CROSSING
         if s.finished:
@@ -763,12 +792,15 @@ def integrate_banded(
     jacobian_into(y, args, J)
     cnt["njev"] = 1
     r0 = integrands(y)
-    nodes = np.zeros((LOBATTO_NODES.size, m))
-    nodes[-1] = r0
+    nodes = np.zeros((2, m))
+    nodes[1] = r0
 
+    Dq = np.zeros((MAX_ORDER + 3, 2 * m))
+    Dq[1, :m] = r0 * h_abs
+    Dq[1, m:] = np.abs(r0) * h_abs
     ws = Workspace(D=D, J=J, LU=np.zeros((n, lu_width(kl, ku))),
                    piv=np.zeros(n, dtype=np.int64), y=y, y_old=y.copy(), nodes=nodes,
-                   acc=np.zeros(m), acc_abs=np.zeros(m))
+                   acc=np.zeros(m), acc_abs=np.zeros(m), Dq=Dq, dq=np.zeros(2 * m))
     out_t = np.sort(np.asarray(output_times, float))
     out_t = out_t[(out_t > 0.0) & (out_t < t_max)]
     n_out = out_t.size

@@ -1,15 +1,21 @@
 """What an integration records, written once for every integrator of segen.
 
 Both integrators, the compiled banded BDF (:mod:`segen.integrate.engine`) and the
-adapter of scipy's methods (:mod:`segen.integrate.solver`), do the same four things
-after every accepted step, with the functions of this module:
+adapter of scipy's methods (:mod:`segen.integrate.solver`), record outputs, sign
+changes and the steady state after every accepted step with the functions of this
+module. The integrals of the integrands are each integrator's own: the engine's BDF
+formula integrates them as quadrature components (one evaluation a step, and the
+integral of the rate of an energy linear in the state equal to its change up to the
+Newton residual: :func:`segen.integrate.engine._quadrature_step`); scipy's methods,
+whose formulas the adapter cannot reach, by the Lobatto rule on their dense output:
 
-* **quadrature** (:func:`lobatto_step`): the integrands integrated over the step by
-  4-point Gauss-Lobatto quadrature of the step's dense output (nodes
+* **quadrature** (:func:`lobatto_step`, scipy's methods): the integrands integrated
+  over the step by 4-point Gauss-Lobatto quadrature of the step's dense output (nodes
   :data:`LOBATTO_NODES`, exact to degree 5, the highest order of BDF's interpolant);
   the end values are shared by neighbouring steps, so a step costs three new
   integrand evaluations (two inside, one at the end);
-* **outputs** (:func:`partial_integrals_into`): the state at a requested time from
+* **outputs** (:func:`partial_integrals_into`, scipy's methods; the engine takes the
+  dense output of its integrals): the state at a requested time from
   the dense output, and the integrals up to that time from the cubic through the
   step's four quadrature nodes (:func:`cubic_weights`): no new evaluation, fourth
   order on the part of a step, and at the step's end the Lobatto rule itself;
@@ -20,12 +26,10 @@ after every accepted step, with the functions of this module:
 * **steady state** (:func:`steady_test`): the :class:`SteadyCriterion` on the mean
   rate of the step.
 
-Why this scheme for both paths: it is the one the compiled engine, segen's default,
-has always used (a paper run's summary must not change with the refactoring that
-merged the paths), and it is the cheaper one: an output time costs no integrand
-evaluation, where the 3-point Gauss-Legendre rule on the partial step that scipy's
-path used cost three, for the same order on a step (both integrate the BDF
-interpolant's cubic part exactly and agree to far below a budget residual).
+Why the Lobatto scheme for scipy's path: an output time costs no integrand
+evaluation, where a 3-point Gauss-Legendre rule on the partial step would cost three,
+for the same order on a step (both integrate the BDF interpolant's cubic part exactly
+and agree to far below a budget residual).
 
 The functions are compiled (the engine calls them from its compiled loop) and
 called from Python by the adapter; :class:`Integration` is the result of both.
