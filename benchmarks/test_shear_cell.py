@@ -171,15 +171,18 @@ def test_output_times_equal_segen() -> None:
 
 
 def test_steady_test_equals_segen() -> None:
-    """The steady test decides as segen.integrate.solver.SteadyCriterion on the same
-    sequence of steps (a state relaxing with two modes, the slow one slower than T_phi
-    so that the measured decay time matters)."""
-    from segen.integrate.solver import SteadyCriterion
+    """The steady test decides as segen's SteadyCriterion (its Python reference,
+    tests/bdf_reference.reference_steady_test) on the same sequence of steps (a state
+    relaxing with two modes, the slow one slower than T_phi so that the measured decay
+    time matters)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from bdf_reference import reference_steady_test
+    from segen.integrate.protocol import SteadyCriterion
 
     T_u, T_phi, tol = 0.5, 40.0, 1e-9
     crit = SteadyCriterion((T_u, T_phi), tol, t_min=5.0, safety=3.0, measured_group=1,
                            cap=100.0)
-    ref = crit.new_test()
+    ref = reference_steady_test(crit)
     sp = np.array([5.0, tol, 3.0, 100.0, T_u, T_phi])
     chk = np.zeros(1 + 2 * 4096)
     N = 6
