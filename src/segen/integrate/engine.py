@@ -154,10 +154,10 @@ class Workspace(NamedTuple):
     ``D`` (MAX_ORDER + 3, n): the difference array; ``J`` (kl + ku + 1, n): the banded
     Jacobian; ``LU`` (n, 2 kl + ku + 2) and ``piv`` (n,): the factors of ``I - c J``;
     ``y``, ``y_old``: the state after and before the last step; ``nodes`` (2, m): the
-    integrands at the previous step end and at the last one; ``acc``, ``acc_abs`` (m,):
-    the integrals of the integrands and of their absolute values to ``t``; ``Dq``
-    (MAX_ORDER + 3, 2 m) and ``dq`` (2 m,): the difference array of those integrals
-    (integrals first, then those of the absolute values) and its last correction.
+    integrands at the previous step end and at the last one; ``Dq`` (MAX_ORDER + 3, 2 m)
+    and ``dq`` (2 m,): the difference array of the integrals of the integrands and of
+    their absolute values (integrals first; ``Dq[0]`` holds them at ``t``) and its last
+    correction.
     """
 
     D: FloatArray
@@ -167,8 +167,6 @@ class Workspace(NamedTuple):
     y: FloatArray
     y_old: FloatArray
     nodes: FloatArray
-    acc: FloatArray
-    acc_abs: FloatArray
     Dq: FloatArray
     dq: FloatArray
 
@@ -587,9 +585,6 @@ def _quadrature_step(args, ws, y, order, c):
         v = r[i] if i < m else abs(r[i - m])
         dq[i] = c * v - psi / a
     _update_D(Dq, dq, order)
-    for i in range(m):
-        ws.acc[i] = Dq[0, i]
-        ws.acc_abs[i] = Dq[0, m + i]
 
 
 @jit
@@ -601,7 +596,7 @@ def _outputs(args, s, ws, out):
     """
     t_new = s.t
     k = s.k_out
-    m = ws.acc.size
+    m = ws.Dq.shape[1] // 2
     while k < out.times.size and out.times[k] <= t_new:
         tk = out.times[k]
         q = np.empty(2 * m)
@@ -800,7 +795,7 @@ def integrate_banded(
     Dq[1, m:] = np.abs(r0) * h_abs
     ws = Workspace(D=D, J=J, LU=np.zeros((n, lu_width(kl, ku))),
                    piv=np.zeros(n, dtype=np.int64), y=y, y_old=y.copy(), nodes=nodes,
-                   acc=np.zeros(m), acc_abs=np.zeros(m), Dq=Dq, dq=np.zeros(2 * m))
+                   Dq=Dq, dq=np.zeros(2 * m))
     out_t = np.sort(np.asarray(output_times, float))
     out_t = out_t[(out_t > 0.0) & (out_t < t_max)]
     n_out = out_t.size
@@ -862,7 +857,7 @@ def integrate_banded(
     rows = k_out + 1
     if ts[-1] < t_end:  # the end state, into the spare row
         ts = np.append(ts, t_end)
-        y_all[rows], int_all[rows], abs_all[rows] = y, ws.acc, ws.acc_abs
+        y_all[rows], int_all[rows], abs_all[rows] = y, Dq[0, :m], Dq[0, m:]
         rate_all[rows] = nodes[-1]
         rows += 1
     return Integration(
