@@ -14,11 +14,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from segen.core.errors import InputError
 from segen.dem.closures import (
+    SEGREGATION_LAW_RANGE,
     Estimate,
     fit_diffusivity,
     fit_friction,
     fit_segregation,
+    inertial_number_profile,
     measure_closures,
     regressor_correlation,
 )
@@ -72,6 +75,38 @@ def synthetic_fields(noise=0.0, n_t=60, n_z=57, seed=0):
     ds["msd_z"] = (("lag", "z_msd"), msd)
     ds.attrs["msd_from_time"] = float(t[n_t // 2])
     return ds
+
+
+def test_inertial_number_profile_is_that_of_the_exact_fields():
+    """I(z) = gammadot dbar / sqrt(p/rho) of the steady window's mean fields, exactly.
+
+    u = (30 z + 2000 z^2)/1.7 (the centred difference is exact for a quadratic; the
+    shear of :func:`synthetic_fields` over 1.7, so that I crosses 0.1), p linear,
+    dbar linear in phi (so the mean of the window's phi gives its mean dbar); the
+    interior is 1 d_l inside the wall and the layer's top H; the share of it within
+    0.01-0.1 is counted on the exact profile.
+    """
+    ds = synthetic_fields()
+    ds["u"] = ds.u / 1.7
+    prof = inertial_number_profile(ds, start=0.5)
+    z = ds.z.values
+    phi = ds.phi_s.values[ds.sizes["time"] // 2:].mean(axis=0)
+    exact = ((30.0 + 4000.0 * z) / 1.7 * (phi * DS + (1 - phi) * DL)
+             / np.sqrt((40.0 + RHO * PHI_B * G * (H - z)) / RHO))
+    inside = prof["interior"]
+    eps = 1e-9 * DL
+    assert np.all(inside[(z > DL + eps) & (z < H - DL - eps)])
+    assert not np.any(inside[(z < DL - eps) | (z > H - DL + eps)])
+    np.testing.assert_allclose(prof["I"][inside], exact[inside], rtol=1e-12)
+    lo, hi = SEGREGATION_LAW_RANGE
+    share = np.mean((exact[inside] >= lo) & (exact[inside] <= hi))
+    assert 0 < share < 1  # the profile crosses I = 0.1: the count is tested
+    assert prof["share_in_law_range"] == share
+    assert prof["median"] == pytest.approx(np.median(exact[inside]), rel=1e-12)
+    assert prof["lowest"] == pytest.approx(exact[inside][0], rel=1e-12)
+    np.testing.assert_allclose(prof["z_over_d_l"], z / DL, rtol=1e-12)
+    with pytest.raises(InputError, match="no pressure"):
+        inertial_number_profile(ds.drop_vars("p"))
 
 
 def test_noise_free_fields_give_back_the_constants():

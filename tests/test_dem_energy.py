@@ -235,8 +235,12 @@ def test_layer_budgets_through_the_atlas_pipeline(layer_run, tmp_path, capsys):
     assert fe["P_plate"] == pytest.approx(plate_power / sc["area"] * sc["power_area"],
                                           rel=2e-2)
     assert 0 < fe["Psi_mu_layer"] < fe["D_contacts"]
+    prof = r["inertial_number"]
+    assert 0 < prof["min"] <= prof["median"] <= prof["max"]
+    assert "## Where the runs sit in the inertial number" in (rep / "report.md").read_text()
     for name in ("report.md", "report.html", "figures/figure3.png",
-                 "figures/dissipation.png", "figures/phases.png"):
+                 "figures/dissipation.png", "figures/phases.png",
+                 "figures/inertial_number.png"):
         assert (rep / name).exists(), name
     # a folder without energy.txt is left out and named; nothing complete: exit 2
     other = tmp_path / "other"

@@ -122,6 +122,7 @@ def analyse_run(folder: str | Path, *, start: float = 0.5, n_cells: int = 100,
                 continuum: bool = True) -> dict[str, Any]:
     """Everything the atlas reports for one run folder (:mod:`segen.dem.energetics`)."""
     from segen.core.io import load
+    from segen.dem.closures import inertial_number_profile
     from segen.dem.coarse import read_run_info
     from segen.dem.compare import dem_cell, read_plate
     from segen.dem.energetics import field_energetics, grain_budgets, paper_numbers
@@ -152,6 +153,7 @@ def analyse_run(folder: str | Path, *, start: float = 0.5, n_cells: int = 100,
         "budgets": grain_budgets(table),
         "budgets_second_half": grain_budgets(table, start=0.5),
         "species_gpe": _species_gpe(folder),
+        "inertial_number": _strict(inertial_number_profile(ds, start=start)),
         "fields": field_energetics(ds, run, table, cell, start=start),
         **paper_numbers(ds, cell, closures, table, run, start=start),
     }
@@ -181,6 +183,33 @@ def _phase(p: Mapping[str, Any]) -> str:
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
             *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def _inertial_section(rows: list[dict[str, Any]], figs: Mapping[str, str]) -> list[str]:
+    """The runs' steady inertial-number profiles beside the segregation law's range."""
+    from segen.dem.closures import SEGREGATION_LAW_RANGE
+
+    lo, hi = SEGREGATION_LAW_RANGE
+    lines = ["", "## Where the runs sit in the inertial number", "",
+             "The local I = |du/dz| dbar / sqrt(p/rho) of the steady window's mean fields "
+             "(second half of the record), over the interior (the nodes at least 1 d_l "
+             "from the wall and from the layer's top); the segregation law the paper uses "
+             f"was found to hold in DEM for {lo:g} < I < {hi:g} (Zhao et al. 2025). Plate "
+             "I: the configuration's, (u0/h) dbar / sqrt(P0/rho).", ""]
+    body = []
+    for r in rows:
+        p = r["inertial_number"]
+        body.append([r["name"], _f(r["plate_inertial_number"]), _f(p["lowest"]),
+                     _f(p["min"]), _f(p["median"]), _f(p["max"]),
+                     _f(p["share_in_law_range"], ".0%")])
+    lines += _table(["run", "plate I", "I, lowest interior node", "interior I min",
+                     "median", "max", f"interior share in {lo:g}-{hi:g}"], body)
+    inside = [r["name"] for r in rows if r["inertial_number"]["share_in_law_range"] == 1.0]
+    lines += ["", f"The whole interior lies in {lo:g}-{hi:g} in {len(inside)} of "
+              f"{len(rows)} run(s)" + (f" ({', '.join(inside)})" if inside else "") + "."]
+    if "inertial_number" in figs:
+        lines += ["", f"![inertial number]({figs['inertial_number']})"]
+    return lines
 
 
 def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
@@ -275,6 +304,7 @@ def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
                     body)
     if "phases" in figs:
         lines += ["", f"![phases]({figs['phases']})"]
+    lines += _inertial_section(rows, figs)
     lines += ["", "## The paper's Figure 3 with DEM points", ""]
     if fit is None:
         lines.append(f"The fit of Ri against Pe_sr on the DEM points is not possible with "
@@ -290,6 +320,15 @@ def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
     lines += _table(["claim", "verdict", "what the DEM runs show"],
                     [[v["claim"], v["verdict"], v["evidence"]] for v in verdict])
     return "\n".join(lines) + "\n"
+
+
+def _strict(profile: dict[str, Any]) -> dict[str, Any]:
+    """A profile's arrays as lists, with None for the non-finite (strict JSON)."""
+    import numpy as np
+
+    return {k: ([x if isinstance(x, bool) or math.isfinite(x) else None
+                 for x in v.tolist()] if isinstance(v, np.ndarray) else v)
+            for k, v in profile.items()}
 
 
 def _plain(o: Any) -> Any:

@@ -28,7 +28,7 @@ def _label(r: Mapping[str, Any]) -> str:
 
 
 def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any) -> dict[str, str]:
-    """Write ``figures/figure3.png``, ``dissipation.png``, ``phases.png``; their paths.
+    """Write the atlas figures into ``figures/`` (Figure 3, dissipation, phases, I(z)).
 
     Parameters
     ----------
@@ -162,4 +162,22 @@ def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any) -> dic
     fig.savefig(figdir / "phases.png", dpi=110)
     plt.close(fig)
     files["phases"] = "figures/phases.png"
+
+    # --- the inertial-number profiles ---------------------------------------------------
+    from segen.dem.closures import SEGREGATION_LAW_RANGE
+
+    fig, ax = plt.subplots(figsize=(5.6, 4.6), layout="constrained")
+    ax.axvspan(*SEGREGATION_LAW_RANGE, color="0.9", label="range of the segregation law")
+    for r, c in zip(rows, colours, strict=True):
+        p = r["inertial_number"]
+        zz, I = np.asarray(p["z_over_d_l"]), np.asarray(p["I"], dtype=float)
+        inside = np.asarray(p["interior"], dtype=bool)
+        ax.semilogx(np.where(inside, I, np.nan), zz, "-", color=c, label=_label(r))
+        ax.semilogx(np.where(inside, np.nan, I), zz, ":", color=c)
+    ax.set(xlabel="I = |du/dz| dbar / sqrt(p/rho)", ylabel="z / d_l",
+           title="steady I(z); dotted: within 1 d_l of a boundary")
+    ax.legend(fontsize=7)
+    fig.savefig(figdir / "inertial_number.png", dpi=110)
+    plt.close(fig)
+    files["inertial_number"] = "figures/inertial_number.png"
     return files

@@ -63,6 +63,8 @@ __all__ = [
     "Estimate",
     "MeasuredClosures",
     "local_state",
+    "SEGREGATION_LAW_RANGE",
+    "inertial_number_profile",
     "closure_regressors",
     "fit_friction",
     "fit_diffusivity",
@@ -216,6 +218,67 @@ def _interior(ds: xr.Dataset, wall_margin: float | None) -> NDArray[np.bool_]:
     bulk = float(np.median(Phi[Phi > 0.3 * Phi.max()]))
     top = z[0] + trapezoid(Phi, z, axis=-1) / bulk
     return np.asarray((z[None, :] >= z[0] + margin) & (z[None, :] <= top[:, None] - margin))
+
+
+#: The range of the local inertial number in which the segregation law of Trewhela,
+#: Ancey & Gray (2021) was found to hold in DEM (Zhao, Noto, Li, Trewhela & Ulloa,
+#: arXiv 2507.01248, 2025) [1].
+SEGREGATION_LAW_RANGE = (0.01, 0.1)
+
+
+def inertial_number_profile(ds: xr.Dataset, *, start: float = 0.5,
+                            wall_margin: float | None = None) -> dict[str, Any]:
+    """The steady inertial-number profile ``I(z)`` of coarse-grained fields.
+
+    ``I = |du/dz| dbar / sqrt(p / rho)`` (:func:`local_state`) of the time means of
+    ``u``, ``phi_s`` and ``p`` over the steady window, the last ``1 - start`` of the
+    record (the mean profile, not the mean of the noisy instantaneous gradients). The
+    interior is the nodes at least ``wall_margin`` (default 1 d_l) inside the layer
+    at every time of the window (the criterion of :func:`fit_friction`).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Coarse-grained fields with ``u``, ``phi_s``, ``p`` and ``solids_fraction``.
+    start : float
+        Fraction of the run before the steady window [1].
+    wall_margin : float, optional
+        Nodes this close to the wall or the layer's top are left out [m].
+
+    Returns
+    -------
+    dict
+        ``z_over_d_l`` (heights above the first node over d_l [1]), ``I`` [1] and
+        ``interior`` (bool) at every node; over the interior: ``min``, ``median``,
+        ``max`` of I [1], ``lowest`` (I at the lowest interior node [1]) and
+        ``share_in_law_range``, the fraction of the interior nodes with I inside
+        :data:`SEGREGATION_LAW_RANGE` [1]; NaN where the interior is empty.
+
+    Raises
+    ------
+    InputError
+        Fields without the pressure ``p``.
+    """
+    if "p" not in ds:
+        raise InputError("the fields have no pressure p (the dump had no c_stress columns)")
+    idx = _steady_indices(ds, start)
+    steady = ds.isel(time=idx)
+    st = local_state(steady.mean("time", keep_attrs=True).expand_dims("time"))
+    I = np.abs(st["I"][0])
+    inside = _interior(steady, wall_margin).all(axis=0) & np.isfinite(I)
+    z = ds.z.values
+    out: dict[str, Any] = {"z_over_d_l": (z - z[0]) / _attr(ds, "d_l"), "I": I,
+                           "interior": inside}
+    Ii = I[inside]
+    lo, hi = SEGREGATION_LAW_RANGE
+    if Ii.size:
+        out.update(min=float(Ii.min()), median=float(np.median(Ii)), max=float(Ii.max()),
+                   lowest=float(Ii[0]),
+                   share_in_law_range=float(np.mean((Ii >= lo) & (Ii <= hi))))
+    else:
+        out.update(min=math.nan, median=math.nan, max=math.nan, lowest=math.nan,
+                   share_in_law_range=math.nan)
+    return out
 
 
 def _blocks(n: int, n_blocks: int) -> list[NDArray[np.intp]]:
