@@ -57,6 +57,24 @@ def test_fit_needs_three_points():
     assert fit_power_law([1.0, 2.0, 4.0], [1.0, 0.7, 0.5]) is not None
 
 
+def test_fits_by_level_fit_each_shear_level_alone():
+    """Two levels on exact power laws of different exponents: each recovered alone; a
+    level with two runs and a run without a level are left out."""
+    from segen.dem.atlas import fits_by_level
+
+    rows = [{"plate_inertial_number": 0.1, "Pe_sr": x, "Ri": 0.03 * x**-0.3}
+            for x in (2e-4, 4e-4, 6e-4)]
+    rows += [{"plate_inertial_number": 0.3, "Pe_sr": x, "Ri": 0.05 * x**-0.25}
+             for x in (3e-3, 5e-3, 8e-3, 1e-2)]
+    rows += [{"plate_inertial_number": 0.2, "Pe_sr": x, "Ri": x} for x in (1e-3, 2e-3)]
+    rows += [{"plate_inertial_number": None, "Pe_sr": 1e-3, "Ri": 5.0}]
+    fits = fits_by_level(rows)
+    assert list(fits) == [0.1, 0.3]
+    assert fits[0.1].exponent == pytest.approx(-0.3, abs=1e-12)
+    assert fits[0.1].prefactor == pytest.approx(0.03, rel=1e-10) and fits[0.1].n == 3
+    assert fits[0.3].exponent == pytest.approx(-0.25, abs=1e-12) and fits[0.3].n == 4
+
+
 def _table(n=400, bias=0.0, seed=0):
     """An energy.txt whose KE and GPE budgets close up to sampling noise (+ ``bias``)."""
     rng = np.random.default_rng(seed)

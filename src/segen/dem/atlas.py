@@ -23,7 +23,7 @@ from typing import Any
 
 from segen.core.errors import InputError
 
-__all__ = ["NEEDED", "find_runs", "analyse_run", "atlas_report"]
+__all__ = ["NEEDED", "find_runs", "analyse_run", "fits_by_level", "atlas_report"]
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +163,31 @@ def analyse_run(folder: str | Path, *, start: float = 0.5, n_cells: int = 100,
     return out
 
 
+def fits_by_level(rows: Sequence[Mapping[str, Any]]) -> dict[float, Any]:
+    """The fit of Ri against Pe_sr (:func:`segen.dem.energetics.fit_power_law`) over the
+    runs of each plate inertial number, for the levels with at least 3 runs.
+
+    Returns
+    -------
+    dict
+        Plate I [1] (sorted) to its :class:`segen.dem.energetics.PowerLawFit`.
+    """
+    from segen.dem.energetics import fit_power_law
+
+    groups: dict[float, list[Mapping[str, Any]]] = {}
+    for r in rows:
+        level = r.get("plate_inertial_number")
+        if level is not None:
+            groups.setdefault(float(level), []).append(r)
+    out = {}
+    for level in sorted(groups):
+        f = fit_power_law([r["Pe_sr"] for r in groups[level]],
+                          [r["Ri"] for r in groups[level]])
+        if f is not None:
+            out[level] = f
+    return out
+
+
 def _f(v: Any, spec: str = ".3g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "n/a"
@@ -213,7 +238,8 @@ def _inertial_section(rows: list[dict[str, Any]], figs: Mapping[str, str]) -> li
 
 
 def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
-            fit: Any, verdict: list[dict[str, str]], figs: Mapping[str, str]) -> str:
+            fit: Any, verdict: list[dict[str, str]], figs: Mapping[str, str],
+            by_level: Mapping[float, Any]) -> str:
     lines = ["# The paper's energetics from the particles: the DEM atlas", "",
              f"{len(rows)} run(s) with {', '.join(NEEDED)}"
              + ("; left out (missing files): "
@@ -314,6 +340,14 @@ def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
         lines.append(f"Ri = {fit.prefactor:.3g} Pe_sr^{fit.exponent:.3g} on the {fit.n} DEM "
                      f"points, exponent 95 % interval [{lo:.3g}, {hi:.3g}] (the paper: "
                      f"-1/2), R^2 {fit.r_squared:.2f}.")
+    for level, f in by_level.items():
+        lo, hi = f.exponent_ci
+        lines.append(f"At plate I = {level:g} alone: Ri = {f.prefactor:.3g} "
+                     f"Pe_sr^{f.exponent:.3g} on {f.n} points, exponent 95 % interval "
+                     f"[{lo:.3g}, {hi:.3g}].")
+    if by_level:
+        lines.append("(Within a shear level the runs differ in size ratio only; across "
+                     "the levels, in the shear. A fit over both mixes the two.)")
     if "figure3" in figs:
         lines += ["", f"![Figure 3]({figs['figure3']})"]
     lines += ["", "## The paper's claims", ""]
@@ -389,14 +423,16 @@ def atlas_report(paths: Sequence[str | Path], out: str | Path, *, start: float =
         log.info("%s", d.name)
         rows.append(analyse_run(d, start=start, n_cells=n_cells, continuum=continuum))
     fit = fit_power_law([r["Pe_sr"] for r in rows], [r["Ri"] for r in rows])
+    by_level = fits_by_level(rows)
     cont = [r["continuum_calibrated"] or {} for r in rows]
     verdict = verdicts(rows, cont)
     out.mkdir(parents=True, exist_ok=True)
-    figs = atlas_figures(out, rows, fit)
+    figs = atlas_figures(out, rows, fit, by_level)
     result = {"runs": [{k: v for k, v in r.items() if k != "series"} for r in rows],
               "skipped": skipped, "fit_Ri_vs_Pe_sr": fit.as_dict() if fit else None,
+              "fit_Ri_vs_Pe_sr_by_level": {str(k): v.as_dict() for k, v in by_level.items()},
               "verdicts": verdict, "start": start}
-    text = _report(rows, skipped, fit, verdict, figs)
+    text = _report(rows, skipped, fit, verdict, figs, by_level)
     atomic_write_text(out / "report.md", text)
     atomic_write_text(out / "report.html", markdown_to_html(text, "DEM atlas: energetics"))
     atomic_write_text(out / "atlas.json", json.dumps(result, indent=1, default=_plain))

@@ -27,7 +27,8 @@ def _label(r: Mapping[str, Any]) -> str:
     return f"R {r['size_ratio']:g}" + (f", I {i:g}" if i is not None else "")
 
 
-def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any) -> dict[str, str]:
+def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any,
+                  by_level: Mapping[float, Any] | None = None) -> dict[str, str]:
     """Write the atlas figures into ``figures/`` (Figure 3, dissipation, phases, I(z)).
 
     Parameters
@@ -38,6 +39,9 @@ def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any) -> dic
         The runs' numbers (:func:`segen.dem.atlas.analyse_run`).
     fit : segen.dem.energetics.PowerLawFit or None
         The fit of Ri against Pe_sr on the DEM points.
+    by_level : mapping, optional
+        Plate I [1] to the fit over that level's runs (:func:`segen.dem.atlas.fits_by_level`),
+        drawn dashed over the level's range of Pe_sr.
     """
     import matplotlib
 
@@ -77,6 +81,13 @@ def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any) -> dic
             lo, hi = fit.exponent_ci
             ax[1].loglog(xg, fit.prefactor * xg**fit.exponent, "k-",
                          label=f"DEM fit: exponent {fit.exponent:.2f} [{lo:.2f}, {hi:.2f}]")
+        for level, f in (by_level or {}).items():
+            px = [float(r["Pe_sr"]) for r in rows if _finite(r["Pe_sr"])
+                  and r.get("plate_inertial_number") is not None
+                  and float(r["plate_inertial_number"]) == level]
+            xl = np.geomspace(min(px), max(px), 20)
+            ax[1].loglog(xl, f.prefactor * xl**f.exponent, "k--", lw=0.9,
+                         label=f"I {level:g} alone: exponent {f.exponent:.2f}")
         ri = [r["Ri"] for r in rows if _finite(r["Pe_sr"], r["Ri"])]
         if ri:
             x0 = float(np.exp(np.mean(np.log(pts))))
