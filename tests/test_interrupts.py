@@ -38,10 +38,22 @@ size_ratio = 2.5
 """
 
 
+def _as_in_the_foreground() -> None:
+    """SIGINT at its default in the child, as for a command run at a terminal.
+
+    A shell starts a background command (``make test &``) with SIGINT ignored, an
+    ignored signal stays ignored across fork and exec, and Python then installs no
+    KeyboardInterrupt: the tests' Ctrl-C would not reach the command however the suite
+    was started.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _segen(*args: str, **kwargs) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "segen.cli", *args], env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True, **kwargs)
+                            start_new_session=True, preexec_fn=_as_in_the_foreground,
+                            **kwargs)
 
 
 def _cmdline(pid: int) -> bytes:
