@@ -8,9 +8,9 @@ OUT ?= results
 # those who install segen as a library.
 LOCK := lock
 # The suite on every core (pytest-xdist), a test file's tests on one worker, so that its
-# module fixtures (a LAMMPS run, a finished study) are made once: PARALLEL= runs it in
-# one process.
-PARALLEL ?= -n auto --dist loadfile
+# module fixtures (a LAMMPS run, a finished study) are made once; PYTEST_PARALLEL= runs
+# it in one process.
+PYTEST_PARALLEL ?= -n auto --dist loadfile
 PIP = $(1)/bin/python -m pip install -q --no-input
 
 .PHONY: paper test bench dem docs clean lock test-latest test-oldest
@@ -50,7 +50,7 @@ test: $(VENV)/.installed-test
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy src
 	$(BIN)/mkdocs build --quiet --strict
-	$(BIN)/python -m pytest -q $(PARALLEL)
+	$(BIN)/python -m pytest -q $(PYTEST_PARALLEL)
 
 # The documentation site (docs/ -> site/; warnings are errors).
 docs: $(VENV)/.installed-test
@@ -104,7 +104,7 @@ dem: $(VENV)/.installed-dem
 LATEST := .venv-latest
 SUITE = $(1)/bin/ruff check src tests benchmarks && $(1)/bin/mypy src && \
 	$(1)/bin/mkdocs build --quiet --strict --site-dir $(1)/site && \
-	$(1)/bin/python -m pytest -q -p no:cacheprovider $(PARALLEL)
+	$(1)/bin/python -m pytest -q -p no:cacheprovider $(PYTEST_PARALLEL)
 
 test-latest:
 	rm -rf $(LATEST)
@@ -129,7 +129,7 @@ test-oldest:
 	# the tests only: mypy's verdict depends on numpy's type stubs, so the type check is
 	# that of the locked numpy (make test), not of the oldest
 	export NUMBA_CACHE_DIR=$(CURDIR)/$(OLDEST)/numba-cache; \
-	  $(OLDEST)/bin/segen compile && $(OLDEST)/bin/python -m pytest -q -p no:cacheprovider $(PARALLEL)
+	  $(OLDEST)/bin/segen compile && $(OLDEST)/bin/python -m pytest -q -p no:cacheprovider $(PYTEST_PARALLEL)
 
 # Refresh the lock (one command; only after `make test-latest` passed): the newest
 # versions that satisfy pyproject.toml, the same in all three files (run.txt and dem.txt

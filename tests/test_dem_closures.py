@@ -81,32 +81,55 @@ def test_inertial_number_profile_is_that_of_the_exact_fields():
     """I(z) = gammadot dbar / sqrt(p/rho) of the steady window's mean fields, exactly.
 
     u = (30 z + 2000 z^2)/1.7 (the centred difference is exact for a quadratic; the
-    shear of :func:`synthetic_fields` over 1.7, so that I crosses 0.1), p linear,
-    dbar linear in phi (so the mean of the window's phi gives its mean dbar); the
-    interior is 1 d_l inside the wall and the layer's top H; the share of it within
+    shear of :func:`synthetic_fields` over 1.7, so that I crosses 0.1), dbar linear in
+    phi (so the mean of the window's phi gives its mean dbar), and a pressure with a
+    bump at 0.3 H (so that the smallest I is not at the lowest node) that varies in
+    time (so that I of the mean fields differs from the mean of the instantaneous I).
+    The interior is 1 d_l inside the wall and the layer's top H; the share of it within
     0.01-0.1 is counted on the exact profile.
     """
     ds = synthetic_fields()
+    t, z = ds.time.values, ds.z.values
+    bump = 1 + 2 * np.exp(-(((z - 0.3 * H) / (0.1 * H)) ** 2))
+    in_time = 1 + 0.5 * np.sin(2 * t)
     ds["u"] = ds.u / 1.7
+    ds["p"] = ds.p * bump[None, :] * in_time[:, None]
     prof = inertial_number_profile(ds, start=0.5)
-    z = ds.z.values
-    phi = ds.phi_s.values[ds.sizes["time"] // 2:].mean(axis=0)
-    exact = ((30.0 + 4000.0 * z) / 1.7 * (phi * DS + (1 - phi) * DL)
-             / np.sqrt((40.0 + RHO * PHI_B * G * (H - z)) / RHO))
+    k0 = ds.sizes["time"] // 2
+    phi = ds.phi_s.values[k0:].mean(axis=0)
+    gd = (30.0 + 4000.0 * z) / 1.7
+    p_mean = ds.p.values[k0:].mean(axis=0)
+    exact = gd * (phi * DS + (1 - phi) * DL) / np.sqrt(p_mean / RHO)
     inside = prof["interior"]
     eps = 1e-9 * DL
     assert np.all(inside[(z > DL + eps) & (z < H - DL - eps)])
     assert not np.any(inside[(z < DL - eps) | (z > H - DL + eps)])
     np.testing.assert_allclose(prof["I"][inside], exact[inside], rtol=1e-12)
+    # the mean of the instantaneous I is another profile: the test tells them apart
+    mean_of_I = np.mean(gd * (ds.phi_s.values[k0:] * DS + (1 - ds.phi_s.values[k0:]) * DL)
+                        / np.sqrt(ds.p.values[k0:] / RHO), axis=0)
+    assert np.max(np.abs(mean_of_I[inside] / exact[inside] - 1)) > 1e-3
     lo, hi = SEGREGATION_LAW_RANGE
     share = np.mean((exact[inside] >= lo) & (exact[inside] <= hi))
     assert 0 < share < 1  # the profile crosses I = 0.1: the count is tested
     assert prof["share_in_law_range"] == share
+    assert prof["min"] == pytest.approx(exact[inside].min(), rel=1e-12)
+    assert prof["max"] == pytest.approx(exact[inside].max(), rel=1e-12)
     assert prof["median"] == pytest.approx(np.median(exact[inside]), rel=1e-12)
     assert prof["lowest"] == pytest.approx(exact[inside][0], rel=1e-12)
+    assert prof["lowest"] > 1.2 * prof["min"]  # the bump: lowest and min are told apart
     np.testing.assert_allclose(prof["z_over_d_l"], z / DL, rtol=1e-12)
-    with pytest.raises(InputError, match="no pressure"):
-        inertial_number_profile(ds.drop_vars("p"))
+
+
+def test_inertial_number_profile_of_an_empty_interior_and_of_fields_without_stress():
+    ds = synthetic_fields()
+    prof = inertial_number_profile(ds, wall_margin=H)  # no node is 1 H inside the layer
+    assert not prof["interior"].any()
+    for key in ("min", "median", "max", "lowest", "share_in_law_range"):
+        assert math.isnan(prof[key]), key
+    for name in ("p", "T_xz"):
+        with pytest.raises(InputError, match="no stress"):
+            inertial_number_profile(ds.drop_vars(name))
 
 
 def test_noise_free_fields_give_back_the_constants():

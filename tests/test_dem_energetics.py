@@ -58,21 +58,45 @@ def test_fit_needs_three_points():
 
 
 def test_fits_by_level_fit_each_shear_level_alone():
-    """Two levels on exact power laws of different exponents: each recovered alone; a
-    level with two runs and a run without a level are left out."""
+    """Two levels on exact power laws of different exponents, given in descending order:
+    each recovered alone, ascending. Left out: a level with two usable runs (its third
+    has no Pe_sr), a level whose runs differ in P0/W, and a run without a level."""
     from segen.dem.atlas import fits_by_level
 
-    rows = [{"plate_inertial_number": 0.1, "Pe_sr": x, "Ri": 0.03 * x**-0.3}
-            for x in (2e-4, 4e-4, 6e-4)]
-    rows += [{"plate_inertial_number": 0.3, "Pe_sr": x, "Ri": 0.05 * x**-0.25}
-             for x in (3e-3, 5e-3, 8e-3, 1e-2)]
-    rows += [{"plate_inertial_number": 0.2, "Pe_sr": x, "Ri": x} for x in (1e-3, 2e-3)]
-    rows += [{"plate_inertial_number": None, "Pe_sr": 1e-3, "Ri": 5.0}]
+    same = {"pressure_over_weight": 20.0, "polydispersity": 0.1, "restitution": 0.5}
+    rows = [{**same, "plate_inertial_number": 0.3, "Pe_sr": x, "Ri": 0.05 * x**-0.25}
+            for x in (3e-3, 5e-3, 8e-3, 1e-2)]
+    rows += [{**same, "plate_inertial_number": 0.1, "Pe_sr": x, "Ri": 0.03 * x**-0.3,
+              "pressure_over_weight": w}  # P0/W as a run computes it: equal to 9 digits
+             for x, w in ((6e-4, 20.0), (2e-4, 19.999999999999996), (4e-4, 20.0))]
+    rows += [{**same, "plate_inertial_number": 0.2, "Pe_sr": x, "Ri": 1.0}
+             for x in (1e-3, 2e-3, math.nan)]
+    rows += [{**same, "plate_inertial_number": 0.5, "Pe_sr": x, "Ri": x,
+              "pressure_over_weight": w} for x, w in ((1e-3, 4.5), (2e-3, 4.5), (3e-3, 20.0))]
+    rows += [{**same, "plate_inertial_number": None, "Pe_sr": 1e-3, "Ri": 5.0}]
     fits = fits_by_level(rows)
     assert list(fits) == [0.1, 0.3]
     assert fits[0.1].exponent == pytest.approx(-0.3, abs=1e-12)
     assert fits[0.1].prefactor == pytest.approx(0.03, rel=1e-10) and fits[0.1].n == 3
-    assert fits[0.3].exponent == pytest.approx(-0.25, abs=1e-12) and fits[0.3].n == 4
+    assert fits[0.3].exponent == pytest.approx(-0.25, abs=1e-12)
+    assert fits[0.3].prefactor == pytest.approx(0.05, rel=1e-10) and fits[0.3].n == 4
+    # the same level with one run's settings made equal is fitted
+    for r in rows:
+        r["pressure_over_weight"] = 20.0
+    assert fits_by_level(rows)[0.5].exponent == pytest.approx(1.0, abs=1e-12)
+
+
+def test_the_atlas_profile_is_strict_json():
+    """An empty interior's NaN statistics and the profile's NaN nodes become null."""
+    import json
+
+    from segen.dem.atlas import _strict
+
+    prof = {"I": np.array([np.nan, 0.05, np.inf]), "interior": np.array([False, True, False]),
+            "min": math.nan, "median": 0.05, "share_in_law_range": math.nan}
+    out = json.loads(json.dumps(_strict(prof), allow_nan=False))
+    assert out == {"I": [None, 0.05, None], "interior": [False, True, False], "min": None,
+                   "median": 0.05, "share_in_law_range": None}
 
 
 def _table(n=400, bias=0.0, seed=0):

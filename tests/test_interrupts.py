@@ -43,8 +43,10 @@ def _as_in_the_foreground() -> None:
 
     A shell starts a background command (``make test &``) with SIGINT ignored, an
     ignored signal stays ignored across fork and exec, and Python then installs no
-    KeyboardInterrupt: the tests' Ctrl-C would not reach the command however the suite
-    was started.
+    KeyboardInterrupt: the SIGINT the tests send would be ignored by the command when
+    the suite itself runs with SIGINT ignored. (A ``preexec_fn`` in a process with
+    threads, as a pytest-xdist worker, is safe here: it only sets a signal's
+    disposition, taking no lock.)
     """
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 

@@ -23,7 +23,8 @@ from typing import Any
 
 from segen.core.errors import InputError
 
-__all__ = ["NEEDED", "find_runs", "analyse_run", "fits_by_level", "atlas_report"]
+__all__ = ["NEEDED", "LEVEL_SETTINGS", "find_runs", "analyse_run", "fits_by_level",
+           "atlas_report"]
 
 log = logging.getLogger(__name__)
 
@@ -163,14 +164,23 @@ def analyse_run(folder: str | Path, *, start: float = 0.5, n_cells: int = 100,
     return out
 
 
+#: What a shear level's runs must share besides the plate inertial number, so that
+#: within a level they differ in the size ratio only.
+LEVEL_SETTINGS = ("pressure_over_weight", "polydispersity", "restitution")
+
+
 def fits_by_level(rows: Sequence[Mapping[str, Any]]) -> dict[float, Any]:
     """The fit of Ri against Pe_sr (:func:`segen.dem.energetics.fit_power_law`) over the
-    runs of each plate inertial number, for the levels with at least 3 runs.
+    runs of each plate inertial number.
+
+    A level is fitted when at least 3 of its runs have a finite, positive Ri and Pe_sr
+    and all its runs share the settings of :data:`LEVEL_SETTINGS` (P0/W, the
+    polydispersity, the restitution), so that they differ in the size ratio only.
 
     Returns
     -------
     dict
-        Plate I [1] (sorted) to its :class:`segen.dem.energetics.PowerLawFit`.
+        Plate I [1] (ascending) to its :class:`segen.dem.energetics.PowerLawFit`.
     """
     from segen.dem.energetics import fit_power_law
 
@@ -181,8 +191,12 @@ def fits_by_level(rows: Sequence[Mapping[str, Any]]) -> dict[float, Any]:
             groups.setdefault(float(level), []).append(r)
     out = {}
     for level in sorted(groups):
-        f = fit_power_law([r["Pe_sr"] for r in groups[level]],
-                          [r["Ri"] for r in groups[level]])
+        runs = groups[level]
+        # to 9 digits: P0/W is a ratio computed from the run (20 or 19.999999999999996)
+        if len({tuple(float(f"{v:.9g}") if isinstance(v, float) else v
+                      for v in (r.get(k) for k in LEVEL_SETTINGS)) for r in runs}) > 1:
+            continue
+        f = fit_power_law([r["Pe_sr"] for r in runs], [r["Ri"] for r in runs])
         if f is not None:
             out[level] = f
     return out
@@ -346,8 +360,9 @@ def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
                      f"Pe_sr^{f.exponent:.3g} on {f.n} points, exponent 95 % interval "
                      f"[{lo:.3g}, {hi:.3g}].")
     if by_level:
-        lines.append("(Within a shear level the runs differ in size ratio only; across "
-                     "the levels, in the shear. A fit over both mixes the two.)")
+        lines.append("(A level is fitted when its runs share P0/W, the polydispersity "
+                     "and the restitution: within it they differ in the size ratio only; "
+                     "across the levels, in the shear. A fit over both mixes the two.)")
     if "figure3" in figs:
         lines += ["", f"![Figure 3]({figs['figure3']})"]
     lines += ["", "## The paper's claims", ""]
@@ -357,12 +372,15 @@ def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
 
 
 def _strict(profile: dict[str, Any]) -> dict[str, Any]:
-    """A profile's arrays as lists, with None for the non-finite (strict JSON)."""
+    """A profile with its arrays as lists and None for every non-finite number (the
+    statistics of an empty interior included): strict JSON."""
     import numpy as np
 
-    return {k: ([x if isinstance(x, bool) or math.isfinite(x) else None
-                 for x in v.tolist()] if isinstance(v, np.ndarray) else v)
-            for k, v in profile.items()}
+    def finite(x: Any) -> Any:
+        return None if isinstance(x, float) and not math.isfinite(x) else x
+
+    return {k: ([finite(x) for x in v.tolist()] if isinstance(v, np.ndarray)
+                else finite(v)) for k, v in profile.items()}
 
 
 def _plain(o: Any) -> Any:

@@ -81,12 +81,14 @@ def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any,
             lo, hi = fit.exponent_ci
             ax[1].loglog(xg, fit.prefactor * xg**fit.exponent, "k-",
                          label=f"DEM fit: exponent {fit.exponent:.2f} [{lo:.2f}, {hi:.2f}]")
-        for level, f in (by_level or {}).items():
-            px = [float(r["Pe_sr"]) for r in rows if _finite(r["Pe_sr"])
+        for i, (level, f) in enumerate((by_level or {}).items()):
+            style = ("--", "-.", (0, (1, 3)))[i % 3]
+            # the points of the level's fit: finite Pe_sr and Ri, as fit_power_law takes
+            px = [float(r["Pe_sr"]) for r in rows if _finite(r["Pe_sr"], r["Ri"])
                   and r.get("plate_inertial_number") is not None
                   and float(r["plate_inertial_number"]) == level]
             xl = np.geomspace(min(px), max(px), 20)
-            ax[1].loglog(xl, f.prefactor * xl**f.exponent, "k--", lw=0.9,
+            ax[1].loglog(xl, f.prefactor * xl**f.exponent, color="k", ls=style, lw=0.9,
                          label=f"I {level:g} alone: exponent {f.exponent:.2f}")
         ri = [r["Ri"] for r in rows if _finite(r["Pe_sr"], r["Ri"])]
         if ri:

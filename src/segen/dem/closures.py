@@ -52,6 +52,7 @@ from numpy.typing import NDArray
 from segen.core.errors import InputError
 from segen.laws.rheology import inertial_number
 from segen.laws.segregation import (
+    INERTIAL_RANGES,
     diffusivity_utter_behringer2004,
     mean_diameter,
     segregation_velocity_trewhela2021,
@@ -222,8 +223,9 @@ def _interior(ds: xr.Dataset, wall_margin: float | None) -> NDArray[np.bool_]:
 
 #: The range of the local inertial number in which the segregation law of Trewhela,
 #: Ancey & Gray (2021) was found to hold in DEM (Zhao, Noto, Li, Trewhela & Ulloa,
-#: arXiv 2507.01248, 2025) [1].
-SEGREGATION_LAW_RANGE = (0.01, 0.1)
+#: arXiv 2507.01248, 2025) [1]: the law's entry of
+#: :data:`segen.laws.segregation.INERTIAL_RANGES`.
+SEGREGATION_LAW_RANGE = INERTIAL_RANGES[("velocity", "trewhela2021")][:2]
 
 
 def inertial_number_profile(ds: xr.Dataset, *, start: float = 0.5,
@@ -239,7 +241,8 @@ def inertial_number_profile(ds: xr.Dataset, *, start: float = 0.5,
     Parameters
     ----------
     ds : xarray.Dataset
-        Coarse-grained fields with ``u``, ``phi_s``, ``p`` and ``solids_fraction``.
+        Coarse-grained fields with ``u``, ``phi_s``, the stress (``p``, ``T_xz``) and
+        ``solids_fraction``.
     start : float
         Fraction of the run before the steady window [1].
     wall_margin : float, optional
@@ -257,10 +260,11 @@ def inertial_number_profile(ds: xr.Dataset, *, start: float = 0.5,
     Raises
     ------
     InputError
-        Fields without the pressure ``p``.
+        Fields without the stress (``p`` and ``T_xz``).
     """
-    if "p" not in ds:
-        raise InputError("the fields have no pressure p (the dump had no c_stress columns)")
+    if "p" not in ds or "T_xz" not in ds:
+        raise InputError("the fields have no stress p, T_xz (the dump had no c_stress "
+                         "columns)")
     idx = _steady_indices(ds, start)
     steady = ds.isel(time=idx)
     st = local_state(steady.mean("time", keep_attrs=True).expand_dims("time"))
