@@ -236,7 +236,7 @@ def inertial_number_profile(ds: xr.Dataset, *, start: float = 0.5,
     ``u``, ``phi_s`` and ``p`` over the steady window, the last ``1 - start`` of the
     record (the mean profile, not the mean of the noisy instantaneous gradients). The
     interior is the nodes at least ``wall_margin`` (default 1 d_l) inside the layer
-    at every time of the window (the criterion of :func:`fit_friction`).
+    (:func:`_interior`, as the friction fit) at every time of the window.
 
     Parameters
     ----------
