@@ -33,7 +33,8 @@ everything ``segen run`` computes: the energetics quadrature on every step, the
 phase-time root finding, the steady-state test and the ``xarray.Dataset``. It stops
 at its steady criterion (``steady_tol`` 1e-9) or at the baseline's end time, whichever
 comes first. Its **floor** is its own count of kernel calls (right-hand sides, solves,
-Jacobians, LU factorisations, budget-term evaluations, steps; :func:`segen_counts`)
+Jacobians, LU factorisations, budget-term evaluations, steps, rescalings of the
+difference arrays; :func:`segen_counts`)
 times the cost of each of its compiled kernels called in isolation at 200 cells
 (:func:`kernel_costs`): what the run would cost with no overhead around the kernels.
 
@@ -64,6 +65,7 @@ import statistics
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -377,12 +379,35 @@ KERNELS = {
     "jac": "banded Jacobian (stepper._jacobian_cb -> model._jacobian_into)",
     "lu": "banded LU of I - cJ (banded.band_lu_into)",
     "energetics": "budget terms (stepper._rates_cb -> energetics._rate_kernel_into)",
-    "step": "step bookkeeping: prediction, D update and rescale, order norms, the "
-            "quadrature's difference array (engine)",
+    "step": "step bookkeeping: prediction, update of the state's and the quadrature's "
+            "difference arrays (engine)",
+    "rescale": "a new step size or order: both difference arrays rescaled "
+               "(engine._rescale), and the order norms that precede a new order",
 }
 
 
-def segen_counts(summ: dict[str, Any], ds: Any) -> dict[str, int]:
+def segen_rescales(mu0: float, R: float, N: int, rtol: float, atol: float,
+                   t_end: float) -> int:
+    """How often the run of :func:`segen_run` rescaled its difference arrays.
+
+    The count is the engine's (``Integration.n_rescales``), which the Dataset does not
+    record: the same run is made again, untimed, through the integration of
+    ``simulate`` (the counts of a run are deterministic).
+    """
+    from segen.cell.options import RunOptions
+    from segen.cell.simulation import _integrate
+    from segen.laws.parameters import paper_parameters
+
+    opts = RunOptions.from_mapping(dict(n_cells=N, rtol=rtol, atol=atol,
+                                        t_max=t_end)).resolved()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, res, _ = _integrate(paper_parameters(mu0, R), opts, None)
+    assert res.n_rescales is not None
+    return res.n_rescales
+
+
+def segen_counts(summ: dict[str, Any], ds: Any, rescales: int) -> dict[str, int]:
     """How often a segen run called each kernel of :data:`KERNELS`, from its Dataset.
 
     ``nfev``, ``njev``, ``nlu`` and ``n_steps`` are the solver statistics the Dataset
@@ -391,12 +416,13 @@ def segen_counts(summ: dict[str, Any], ds: Any) -> dict[str, int]:
     precede no solve. The budget terms are evaluated once at th = 0, once a step (at its
     end: the engine integrates them by the step's BDF formula) and once per output time
     (``ds.time`` less th = 0 and the end state); the phase time's root finding (about
-    ten evaluations, from Python) is not counted.
+    ten evaluations, from Python) is not counted. ``rescales`` is
+    :func:`segen_rescales` of the run (a run rescales on about a quarter of its steps).
     """
     n_time = int(ds.sizes["time"])
     return dict(rhs=int(summ["nfev"]), solve=int(summ["nfev"]) - 2, jac=int(summ["njev"]),
                 lu=int(summ["nlu"]), energetics=1 + int(summ["n_steps"]) + max(n_time - 2, 0),
-                step=int(summ["n_steps"]))
+                step=int(summ["n_steps"]), rescale=int(rescales))
 
 
 def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
@@ -455,16 +481,20 @@ def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
             _rates_cb(y, args, out)
 
     @njit
-    def loop_step(D, Dq, order, t, h, atol, rtol, v, m):
+    def loop_step(D, Dq, order, atol, rtol, v, m):
         dq = np.zeros(Dq.shape[1])
-        for i in range(m):
+        for _ in range(m):
             _predict_into(D, order, _GAMMA, _ALPHA, atol, rtol, v[0], v[1], v[2])
             _update_D(D, v[4], order)
             _update_D(Dq, dq, order)
+
+    @njit
+    def loop_rescale(D, Dq, order, v, m):
+        for i in range(m):
             factor = 1.1 if i % 2 == 0 else 1.0 / 1.1
+            _order_norms(D, order, _ERROR_CONST, v[2])
             change_D(D, order, factor)
             change_D(Dq, order, factor)
-            _order_norms(D, order, _ERROR_CONST, v[2])
 
     prm = paper_parameters(0.8, 2.5)
     _, _, ds = segen_run(0.8, 2.5, N, rtol, atol, 1e6)
@@ -496,7 +526,8 @@ def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
         "jac": lambda m: loop_jac(bdf.y, args, J.copy(), m),
         "lu": lambda m: loop_lu(J, c, LU, piv, m),
         "energetics": lambda m: loop_rates(bdf.y, args, rates, m),
-        "step": lambda m: loop_step(D, Dq, order, bdf.t, h, atol, rtol, v, m),
+        "step": lambda m: loop_step(D, Dq, order, atol, rtol, v, m),
+        "rescale": lambda m: loop_rescale(D, Dq, order, v, m),
     }
     costs = {}
     for name, run in runs.items():
@@ -781,7 +812,7 @@ def main(argv: list[str] | None = None) -> int:
                 times[solver].append(w)
         med = {c: statistics.median(v) for c, v in times.items()}
         summ, ds = last["segen"]
-        counts = segen_counts(summ, ds)
+        counts = segen_counts(summ, ds, segen_rescales(mu0, R, N, rtol, atol, t_run))
         med["floor"] = floor_of(counts, costs)
         err = {"baseline": abs(baseline_egp(last["baseline"].y[:, -1]) - exact),
                "segen": abs(summ["E_gp"] - exact)}

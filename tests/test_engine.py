@@ -17,7 +17,7 @@ from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from bdf_reference import BandedBDF
-from segen.integrate.engine import Callbacks, integrate_banded
+from segen.integrate.engine import Callbacks, change_D, integrate_banded
 from segen.integrate.examples import (
     KL,
     KU,
@@ -67,7 +67,18 @@ def test_the_engine_integrates_a_band_other_than_the_cells_exactly():
     assert res.n_rejected is not None and res.n_rejected >= 0
 
 
-def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band():
+def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band(monkeypatch):
+    import bdf_reference
+
+    rescales = []
+
+    def counted_change_D(D, order, factor):
+        rescales.append(factor)
+        change_D(D, order, factor)
+
+    # the reference rescales its one difference array where the engine rescales both of
+    # its own (state and quadrature): one count each
+    monkeypatch.setattr(bdf_reference, "change_D", counted_change_D)
     _, ab, prob = problem()
     y0 = y_initial()
     crit = SteadyCriterion((1.0,), 1e-9, t_min=1.0)
@@ -90,6 +101,7 @@ def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band():
     assert fast.status == slow.status == "steady"
     assert (fast.n_steps, fast.nfev, fast.njev, fast.nlu) == (
         slow.n_steps, slow.nfev, slow.njev, slow.nlu)
+    assert fast.n_rescales == len(rescales) > 0
     np.testing.assert_allclose(fast.t, slow.t, rtol=1e-12)
     np.testing.assert_allclose(fast.y, slow.y, rtol=1e-9, atol=1e-14)
     # Two quadratures of the same integrands on the same steps: the engine's BDF formula

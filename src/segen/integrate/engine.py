@@ -96,7 +96,8 @@ STATE = np.dtype([
 #: The cost of the integration: right-hand sides, Jacobians, LU factorisations,
 #: accepted steps and rejected step attempts.
 COUNTERS = np.dtype([("nfev", np.int64), ("njev", np.int64), ("nlu", np.int64),
-                     ("n_steps", np.int64), ("n_rejected", np.int64)], align=True)
+                     ("n_steps", np.int64), ("n_rejected", np.int64),
+                     ("n_rescales", np.int64)], align=True)
 #: The sign change watched: the integrand's index, the direction (-1, 0, +1), the start
 #: of the watched interval [unit of t] and whether it is still watched.
 WATCH = np.dtype([("component", np.int64), ("direction", np.float64),
@@ -371,6 +372,18 @@ def _update_D(D: FloatArray, d: FloatArray, order: int) -> None:
 
 
 @jit
+def _rescale(ws, order, factor, cnt):
+    """Rescale both difference arrays (state ``ws.D``, quadrature ``ws.Dq``) by ``factor``.
+
+    Every change of step size or order goes through here, so ``cnt.n_rescales`` counts
+    them (the cost of a run's rescaling, in ``make bench``'s floor).
+    """
+    change_D(ws.D, order, factor)
+    change_D(ws.Dq, order, factor)
+    cnt.n_rescales += 1
+
+
+@jit
 def _order_norms(D: FloatArray, order: int, error_const: FloatArray,
                  scale: FloatArray) -> tuple[float, float]:
     m = _rms(error_const[order - 1] * D[order], scale) if order > 1 else np.inf
@@ -466,8 +479,7 @@ def _bdf_step(args, s, cnt, ws, sc):
     h_abs = s.h_abs
     order = s.order
     if h_abs < min_step:
-        change_D(D, order, min_step / h_abs)
-        change_D(ws.Dq, order, min_step / h_abs)
+        _rescale(ws, order, min_step / h_abs, cnt)
         h_abs = min_step
         s.n_equal_steps = 0
     current_jac = False
@@ -479,8 +491,7 @@ def _bdf_step(args, s, cnt, ws, sc):
         t_new = t + h_abs
         if t_new > t_bound:
             t_new = t_bound
-            change_D(D, order, (t_new - t) / h_abs)
-            change_D(ws.Dq, order, (t_new - t) / h_abs)
+            _rescale(ws, order, (t_new - t) / h_abs, cnt)
             s.n_equal_steps = 0
             s.lu_valid = False
         h_abs = t_new - t
@@ -503,8 +514,7 @@ def _bdf_step(args, s, cnt, ws, sc):
                 current_jac = True
         if not converged:
             h_abs *= 0.5
-            change_D(D, order, 0.5)
-            change_D(ws.Dq, order, 0.5)
+            _rescale(ws, order, 0.5, cnt)
             s.n_equal_steps = 0
             s.lu_valid = False
             cnt.n_rejected += 1
@@ -520,8 +530,7 @@ def _bdf_step(args, s, cnt, ws, sc):
         if error_norm > 1:
             factor = max(MIN_FACTOR, safety * error_norm ** (-1.0 / (order + 1)))
             h_abs *= factor
-            change_D(D, order, factor)
-            change_D(ws.Dq, order, factor)
+            _rescale(ws, order, factor, cnt)
             s.n_equal_steps = 0
             cnt.n_rejected += 1
             # as scipy: Newton converged, so the old factors are kept (a stale c)
@@ -548,8 +557,7 @@ def _bdf_step(args, s, cnt, ws, sc):
     factor = min(MAX_FACTOR, safety * best)
     s.order = new_order
     s.h_abs = h_abs * factor
-    change_D(D, new_order, factor)
-    change_D(ws.Dq, new_order, factor)
+    _rescale(ws, new_order, factor, cnt)
     s.n_equal_steps = 0
     s.lu_valid = False
     return True
@@ -736,7 +744,8 @@ def integrate_banded(
     Returns
     -------
     Integration
-        With ``rates`` (the integrands at the recorded times) and ``n_rejected``.
+        With ``rates`` (the integrands at the recorded times), ``n_rejected`` and
+        ``n_rescales``.
 
     Raises
     ------
@@ -867,4 +876,5 @@ def integrate_banded(
         method="BandedBDF", rtol=rtol, atol=atol,
         crossings={} if sign_change is None else {sign_change.name: crossings},
         rates=rate_all[:rows], n_rejected=int(cnt["n_rejected"]),
+        n_rescales=int(cnt["n_rescales"]),
     )

@@ -150,6 +150,8 @@ class Integration:
         (:func:`segen.integrate.engine.integrate_banded`); else None.
     n_rejected : rejected step attempts (failed Newton iterations and error tests), where
         the integrator counts them (the compiled engine); else None.
+    n_rescales : rescalings of the difference array for a new step size or order
+        (scipy's ``change_D``), where the integrator counts them; else None.
     """
 
     t: FloatArray
@@ -168,6 +170,7 @@ class Integration:
     crossings: dict[str, list[float]] = field(default_factory=dict)
     rates: FloatArray | None = None
     n_rejected: int | None = None
+    n_rescales: int | None = None
 
     @property
     def steady(self) -> bool:
