@@ -99,6 +99,49 @@ def test_the_atlas_profile_is_strict_json():
                    "median": 0.05, "share_in_law_range": None}
 
 
+def _distance(folder, paper, measured):
+    """A compare.json holding only the continuum block, as segen dem-compare writes it."""
+    from segen.dem.atlas import DISTANCES
+
+    folder.mkdir()
+    block = {name: dict(zip(DISTANCES, values, strict=True)) for name, values in
+             (("paper closures", paper), ("calibrated closures", measured))}
+    (folder / "compare.json").write_text(json.dumps({"continuum": block}))
+    return folder
+
+
+def test_continuum_distance_is_read_from_compare_json(tmp_path):
+    """Each number of dem-compare's continuum block, None for NaN, None without the file."""
+    from segen.dem.atlas import DISTANCES, continuum_distance
+
+    paper = [0.1, 0.12, 0.13, 0.09, 0.02, 0.75]
+    # json writes a Python NaN as NaN, which json reads back as a float NaN
+    measured = [0.04, 0.09, 0.14, 0.12, 0.03, math.nan]
+    d = continuum_distance(_distance(tmp_path / "run", paper, measured))
+    assert d == {"paper": dict(zip(DISTANCES, paper, strict=True)),
+                 "measured": {**dict(zip(DISTANCES, measured, strict=True)),
+                              "segregation_time_ratio_dem_over_continuum": None}}
+    assert continuum_distance(tmp_path) is None
+
+
+def test_the_distance_section_counts_the_runs_the_measured_closures_bring_closer(tmp_path):
+    """Two runs: the measured closures bring phi_s(z, t) closer in one of them."""
+    from segen.dem.atlas import _distance_section, continuum_distance
+
+    rows = []
+    for name, st_paper, st_measured in (("a", 0.13, 0.10), ("b", 0.11, 0.15)):
+        folder = _distance(tmp_path / name, [0.1, 0.1, st_paper, 0.1, 0.01, 0.8],
+                           [0.05, 0.1, st_measured, 0.1, 0.01, 0.4])
+        rows.append({"name": name, "continuum_distance": continuum_distance(folder)})
+    text = "\n".join(_distance_section(rows))
+    assert "| a | 0.1; 0.05 | 0.1; 0.1 | 0.13; 0.1 | 0.1; 0.1 | 0.01; 0.01 | 0.8; 0.4 |" in text
+    assert ("RMS 0.11-0.13 with the paper's closures, 0.1-0.15 with the measured ones, "
+            "which bring it closer in 1 of 2 run(s)") in text
+    assert "0.8 with the paper's closures, 0.4 with the measured ones" in text
+    assert "No run has" in "\n".join(_distance_section([{"name": "c",
+                                                           "continuum_distance": None}]))
+
+
 def _table(n=400, bias=0.0, seed=0):
     """An energy.txt whose KE and GPE budgets close up to sampling noise (+ ``bias``)."""
     rng = np.random.default_rng(seed)

@@ -91,6 +91,39 @@ def _species_gpe(folder: Path) -> dict[str, Any] | None:
     return out
 
 
+#: What :func:`continuum_distance` keeps of each continuum run of ``segen dem-compare``:
+#: the RMS differences from the grains (steady u/u0, steady phi_s, phi_s(z, t) over the
+#: record, (z_l - z_s)/h over the record, E_gp over rho Phi_b g h^2) and the ratio of
+#: the segregation times (strain to 1 - 1/e of the separation's change), DEM / segen.
+DISTANCES = ("rms_u", "rms_phi_steady", "rms_phi_space_time", "rms_separation", "rms_E_gp",
+             "segregation_time_ratio_dem_over_continuum")
+
+
+def continuum_distance(folder: str | Path) -> dict[str, dict[str, float | None]] | None:
+    """How far segen's continuum runs are from the grains of one run folder.
+
+    Read from ``compare.json`` (``segen dem-compare``), which holds them for segen with
+    the paper's closures and with the closures measured from the run.
+
+    Returns
+    -------
+    dict or None
+        ``{"paper": {...}, "measured": {...}}``, each with the entries of
+        :data:`DISTANCES` [1] (None where not finite or not computed); None without
+        ``compare.json``.
+    """
+    f = Path(folder) / "compare.json"
+    if not f.exists():
+        return None
+    cont = json.loads(f.read_text()).get("continuum", {})
+    out: dict[str, dict[str, float | None]] = {}
+    for key, name in (("paper closures", "paper"), ("calibrated closures", "measured")):
+        c = cont.get(key) or {}
+        out[name] = {k: (float(c[k]) if isinstance(c.get(k), (int, float))
+                         and math.isfinite(c[k]) else None) for k in DISTANCES}
+    return out
+
+
 def _continuum(folder: Path, cell: Any, n_cells: int, which: str = "paper"
                ) -> dict[str, Any] | None:
     """segen's summary at the DEM cell's parameters.
@@ -154,6 +187,7 @@ def analyse_run(folder: str | Path, *, start: float = 0.5, n_cells: int = 100,
         "budgets": grain_budgets(table),
         "budgets_second_half": grain_budgets(table, start=0.5),
         "species_gpe": _species_gpe(folder),
+        "continuum_distance": continuum_distance(folder),
         "inertial_number": _strict(inertial_number_profile(ds, start=start)),
         "fields": field_energetics(ds, run, table, cell, start=start),
         **paper_numbers(ds, cell, closures, table, run, start=start),
@@ -251,6 +285,52 @@ def _inertial_section(rows: list[dict[str, Any]], figs: Mapping[str, str]) -> li
     return lines
 
 
+def _pair(d: Mapping[str, Any], key: str) -> str:
+    """``paper; measured`` of one entry of :func:`continuum_distance`."""
+    return f"{_f(d['paper'][key])}; {_f(d['measured'][key])}"
+
+
+def _range(values: Sequence[float | None]) -> str:
+    v = [x for x in values if x is not None]
+    if not v:
+        return "n/a"
+    lo, hi = f"{min(v):.3g}", f"{max(v):.3g}"
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
+def _distance_section(rows: list[dict[str, Any]]) -> list[str]:
+    """How far segen's continuum is from the grains, with either set of closures."""
+    have = [r for r in rows if r.get("continuum_distance")]
+    lines = ["", "## How far segen's continuum is from the grains", "",
+             "RMS differences between each run's coarse-grained fields and segen's "
+             "continuum shear cell at the same parameters (`segen dem-compare`, its "
+             "`compare.json`), with the paper's closures and with the closures measured "
+             "from the run (mu(I), cA, cB; cE the paper's): steady u/u0 and phi_s over "
+             "the layer, phi_s(z, t) and the separation (z_l - z_s)/h over the whole "
+             "record, E_gp over rho Phi_b g h^2; and the ratio of the segregation times "
+             "(strain to 1 - 1/e of the separation's change), DEM / segen: below 1 the "
+             "grains segregate faster than the continuum. Each cell: paper; measured.", ""]
+    if not have:
+        return lines + ["No run has `compare.json`."]
+    body = [[r["name"], *(_pair(r["continuum_distance"], k) for k in DISTANCES)]
+            for r in have]
+    lines += _table(["run", "u/u0 steady", "phi_s steady", "phi_s(z, t)",
+                     "(z_l - z_s)/h", "E_gp", "segregation time DEM / segen"], body)
+    d = [r["continuum_distance"] for r in have]
+    st = "rms_phi_space_time"
+    better = [x for x in d if x["paper"][st] is not None and x["measured"][st] is not None
+              and x["measured"][st] < x["paper"][st]]
+    ratio = "segregation_time_ratio_dem_over_continuum"
+    lines += ["", f"phi_s(z, t) over the record: RMS {_range([x['paper'][st] for x in d])} "
+              f"with the paper's closures, {_range([x['measured'][st] for x in d])} with the "
+              f"measured ones, which bring it closer in {len(better)} of {len(d)} run(s). "
+              f"Steady u/u0: {_range([x['paper']['rms_u'] for x in d])} and "
+              f"{_range([x['measured']['rms_u'] for x in d])}. Segregation time DEM / segen: "
+              f"{_range([x['paper'][ratio] for x in d])} with the paper's closures, "
+              f"{_range([x['measured'][ratio] for x in d])} with the measured ones."]
+    return lines
+
+
 def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
             fit: Any, verdict: list[dict[str, str]], figs: Mapping[str, str],
             by_level: Mapping[float, Any]) -> str:
@@ -344,6 +424,7 @@ def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
                     body)
     if "phases" in figs:
         lines += ["", f"![phases]({figs['phases']})"]
+    lines += _distance_section(rows)
     lines += _inertial_section(rows, figs)
     lines += ["", "## The paper's Figure 3 with DEM points", ""]
     if fit is None:
