@@ -237,7 +237,11 @@ def test_layer_budgets_through_the_atlas_pipeline(layer_run, tmp_path, capsys):
     assert 0 < fe["Psi_mu_layer"] < fe["D_contacts"]
     prof = r["inertial_number"]
     assert 0 < prof["min"] <= prof["median"] <= prof["max"]
-    assert "## Where the runs sit in the inertial number" in (rep / "report.md").read_text()
+    text = (rep / "report.md").read_text()
+    assert "## Where the runs sit in the inertial number" in text
+    # no segen dem-compare here: the continuum's distance is said to be missing
+    assert r["continuum_distance"] is None and "No run has `compare.json`." in text
+    assert not (rep / "figures" / "continuum_distance.png").exists()
     for name in ("report.md", "report.html", "figures/figure3.png",
                  "figures/dissipation.png", "figures/phases.png",
                  "figures/inertial_number.png"):

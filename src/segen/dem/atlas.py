@@ -298,7 +298,8 @@ def _range(values: Sequence[float | None]) -> str:
     return lo if lo == hi else f"{lo}-{hi}"
 
 
-def _distance_section(rows: list[dict[str, Any]]) -> list[str]:
+def _distance_section(rows: list[dict[str, Any]],
+                      figs: Mapping[str, str] | None = None) -> list[str]:
     """How far segen's continuum is from the grains, with either set of closures."""
     have = [r for r in rows if r.get("continuum_distance")]
     lines = ["", "## How far segen's continuum is from the grains", "",
@@ -328,6 +329,8 @@ def _distance_section(rows: list[dict[str, Any]]) -> list[str]:
               f"{_range([x['measured']['rms_u'] for x in d])}. Segregation time DEM / segen: "
               f"{_range([x['paper'][ratio] for x in d])} with the paper's closures, "
               f"{_range([x['measured'][ratio] for x in d])} with the measured ones."]
+    if figs and "continuum_distance" in figs:
+        lines += ["", f"![continuum against the grains]({figs['continuum_distance']})"]
     return lines
 
 
@@ -424,7 +427,7 @@ def _report(rows: list[dict[str, Any]], skipped: Mapping[str, list[str]],
                     body)
     if "phases" in figs:
         lines += ["", f"![phases]({figs['phases']})"]
-    lines += _distance_section(rows)
+    lines += _distance_section(rows, figs)
     lines += _inertial_section(rows, figs)
     lines += ["", "## The paper's Figure 3 with DEM points", ""]
     if fit is None:

@@ -29,7 +29,8 @@ def _label(r: Mapping[str, Any]) -> str:
 
 def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any,
                   by_level: Mapping[float, Any] | None = None) -> dict[str, str]:
-    """Write the atlas figures into ``figures/`` (Figure 3, dissipation, phases, I(z)).
+    """Write the atlas figures into ``figures/`` (Figure 3, dissipation, phases, I(z),
+    and the continuum's distance from the grains where ``compare.json`` gives it).
 
     Parameters
     ----------
@@ -193,4 +194,41 @@ def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any,
     fig.savefig(figdir / "inertial_number.png", dpi=110)
     plt.close(fig)
     files["inertial_number"] = "figures/inertial_number.png"
+
+    # --- how far segen's continuum is from the grains -----------------------------------
+    have = [r for r in rows if r.get("continuum_distance")]
+    if have:
+        levels = sorted({float(r["plate_inertial_number"]) for r in have
+                         if r.get("plate_inertial_number") is not None})
+        fig, ax = plt.subplots(1, 2, figsize=(10, 4.2), layout="constrained")
+        groups: list[float | None] = [*levels, None]
+        for k, lev in enumerate(groups):
+            sel = sorted((r for r in have if (r.get("plate_inertial_number") is None
+                                              if lev is None else
+                                              r.get("plate_inertial_number") is not None
+                                              and float(r["plate_inertial_number"]) == lev)),
+                         key=lambda r: r["size_ratio"])
+            if not sel:
+                continue
+            c = f"C{k}"
+            name = "no plate I" if lev is None else f"plate I {lev:g}"
+            R = [r["size_ratio"] for r in sel]
+            for a, key in ((ax[0], "rms_phi_space_time"),
+                           (ax[1], "segregation_time_ratio_dem_over_continuum")):
+                for which, mk, ls, mfc in (("paper", "s", ":", "none"),
+                                           ("measured", "o", "-", c)):
+                    got = [r["continuum_distance"][which][key] for r in sel]
+                    y = [math.nan if v is None else float(v) for v in got]
+                    a.plot(R, y, marker=mk, ls=ls, color=c, mfc=mfc,
+                           label=f"{name}, {which} closures")
+        ax[1].axhline(1.0, color="0.6", lw=0.8)
+        ax[0].set(xlabel="size ratio R", ylabel="RMS of phi_s(z, t), DEM - segen",
+                  title="(a) the concentration over the whole record", ylim=(0, None))
+        ax[1].set(xlabel="size ratio R", ylabel="segregation time, DEM / segen",
+                  title="(b) the pace: below 1 the grains segregate faster", ylim=(0, None))
+        for a in ax:
+            a.legend(fontsize=7)
+        fig.savefig(figdir / "continuum_distance.png", dpi=110)
+        plt.close(fig)
+        files["continuum_distance"] = "figures/continuum_distance.png"
     return files
