@@ -382,17 +382,19 @@ KERNELS = {
     "step": "step bookkeeping: prediction, update of the state's and the quadrature's "
             "difference arrays (engine)",
     "rescale": "a new step size or order: both difference arrays rescaled "
-               "(engine._rescale), and the order norms that precede a new order",
+               "(engine._rescale), and the order norms that precede a new order (charged "
+               "to every rescale: the rejections have none)",
 }
 
 
 def segen_rescales(mu0: float, R: float, N: int, rtol: float, atol: float,
-                   t_end: float) -> int:
+                   t_end: float, n_steps: int) -> int:
     """How often the run of :func:`segen_run` rescaled its difference arrays.
 
     The count is the engine's (``Integration.n_rescales``), which the Dataset does not
     record: the same run is made again, untimed, through the integration of
-    ``simulate`` (the counts of a run are deterministic).
+    ``simulate`` (the counts of a run are deterministic); ``n_steps``, the timed run's
+    steps, checks that it is the same run.
     """
     from segen.cell.options import RunOptions
     from segen.cell.simulation import _integrate
@@ -403,6 +405,9 @@ def segen_rescales(mu0: float, R: float, N: int, rtol: float, atol: float,
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         _, res, _ = _integrate(paper_parameters(mu0, R), opts, None)
+    if res.n_steps != n_steps:
+        raise RuntimeError(f"the run counted for its rescales took {res.n_steps} steps, "
+                           f"the timed run {n_steps}: not the same run")
     assert res.n_rescales is not None
     return res.n_rescales
 
@@ -417,7 +422,7 @@ def segen_counts(summ: dict[str, Any], ds: Any, rescales: int) -> dict[str, int]
     end: the engine integrates them by the step's BDF formula) and once per output time
     (``ds.time`` less th = 0 and the end state); the phase time's root finding (about
     ten evaluations, from Python) is not counted. ``rescales`` is
-    :func:`segen_rescales` of the run (a run rescales on about a quarter of its steps).
+    :func:`segen_rescales` of the run (a run rescales on about a fifth of its steps).
     """
     n_time = int(ds.sizes["time"])
     return dict(rhs=int(summ["nfev"]), solve=int(summ["nfev"]) - 2, jac=int(summ["njev"]),
@@ -812,7 +817,8 @@ def main(argv: list[str] | None = None) -> int:
                 times[solver].append(w)
         med = {c: statistics.median(v) for c, v in times.items()}
         summ, ds = last["segen"]
-        counts = segen_counts(summ, ds, segen_rescales(mu0, R, N, rtol, atol, t_run))
+        counts = segen_counts(summ, ds, segen_rescales(mu0, R, N, rtol, atol, t_run,
+                                                       int(summ["n_steps"])))
         med["floor"] = floor_of(counts, costs)
         err = {"baseline": abs(baseline_egp(last["baseline"].y[:, -1]) - exact),
                "segen": abs(summ["E_gp"] - exact)}

@@ -65,9 +65,16 @@ def test_the_engine_integrates_a_band_other_than_the_cells_exactly():
     assert res.crossings["level"] == pytest.approx([t_cross], rel=1e-7)
     assert res.nfev > res.n_steps > 20 and res.nlu > 0 and res.njev >= 1
     assert res.n_rejected is not None and res.n_rejected >= 0
+    # every rejection rescales; so do the changes of order and step size
+    assert res.n_rescales is not None and res.n_rescales >= res.n_rejected
 
 
-def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band(monkeypatch):
+def _counting_reference_rescales(monkeypatch):
+    """The reference BDF's calls of change_D, recorded (their factors) as it makes them.
+
+    The reference rescales its one difference array where the engine rescales both of
+    its own (state and quadrature): one count each.
+    """
     import bdf_reference
 
     rescales = []
@@ -76,9 +83,12 @@ def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band(monkeypatc
         rescales.append(factor)
         change_D(D, order, factor)
 
-    # the reference rescales its one difference array where the engine rescales both of
-    # its own (state and quadrature): one count each
     monkeypatch.setattr(bdf_reference, "change_D", counted_change_D)
+    return rescales
+
+
+def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band(monkeypatch):
+    rescales = _counting_reference_rescales(monkeypatch)
     _, ab, prob = problem()
     y0 = y_initial()
     crit = SteadyCriterion((1.0,), 1e-9, t_min=1.0)
@@ -111,6 +121,36 @@ def test_the_engine_takes_the_steps_of_the_reference_bdf_on_that_band(monkeypatc
     # the order of the tolerance, not to the last bits.
     scale = slow.abs_integrals[-1]
     assert np.all(np.abs(fast.integrals - slow.integrals) <= 10 * 1e-8 * scale)
+
+
+def test_the_engine_counts_every_rescale_the_reference_makes(monkeypatch):
+    """Rejected steps and the last step cut at t_max rescale too: counted as the reference.
+
+    A first step far too large is rejected by the error test (and halved after failed
+    Newton iterations) several times; with no steady test the run ends at t_max, whose
+    step is cut to land on it.
+    """
+    rescales = _counting_reference_rescales(monkeypatch)
+    _, ab, prob = problem()
+    y0 = y_initial()
+    fast = integrate_banded(prob, y0, t_max=2.5, output_times=np.array([0.5]), rtol=1e-8,
+                            atol=1e-10, first_step=5.0)
+
+    def fun(t, y):
+        out = np.empty(N)
+        _rhs(y, LinearArguments(ab, LEVEL), out)
+        return out
+
+    slow = integrate(fun, y0, t_max=2.5, output_times=[0.5], method=BandedBDF, rtol=1e-8,
+                     atol=1e-10, jac_banded=lambda t, y: ab.copy(), bandwidth=(KL, KU),
+                     first_step=5.0)
+    assert fast.status == slow.status == "t_max" and fast.t[-1] == slow.t[-1] == 2.5
+    assert (fast.n_steps, fast.nfev, fast.njev, fast.nlu) == (
+        slow.n_steps, slow.nfev, slow.njev, slow.nlu)
+    assert fast.n_rejected is not None and fast.n_rejected >= 3
+    # the rejections rescale by factors below 1, the order changes mostly by more
+    assert sum(f < 1 for f in rescales) >= fast.n_rejected
+    assert fast.n_rescales == len(rescales) >= fast.n_rejected
 
 
 def _imports(path: Path) -> set[str]:

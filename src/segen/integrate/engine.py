@@ -94,7 +94,8 @@ STATE = np.dtype([
     ("k_out", np.int64),
 ], align=True)
 #: The cost of the integration: right-hand sides, Jacobians, LU factorisations,
-#: accepted steps and rejected step attempts.
+#: accepted steps, rejected step attempts and rescalings of the difference arrays (one
+#: count for the state's and the quadrature's together).
 COUNTERS = np.dtype([("nfev", np.int64), ("njev", np.int64), ("nlu", np.int64),
                      ("n_steps", np.int64), ("n_rejected", np.int64),
                      ("n_rescales", np.int64)], align=True)

@@ -150,8 +150,9 @@ class Integration:
         (:func:`segen.integrate.engine.integrate_banded`); else None.
     n_rejected : rejected step attempts (failed Newton iterations and error tests), where
         the integrator counts them (the compiled engine); else None.
-    n_rescales : rescalings of the difference array for a new step size or order
-        (scipy's ``change_D``), where the integrator counts them; else None.
+    n_rescales : rescalings of the difference arrays (state and quadrature, one count
+        for both) for a new step size or order (scipy's ``change_D``), where the
+        integrator counts them (the compiled engine); else None.
     """
 
     t: FloatArray
