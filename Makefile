@@ -80,7 +80,9 @@ bench: $(VENV)/.installed $(CVODE_VENV)/.installed
 # $(DEM_OUT)/NAME (dumps stay there), its input, run.json, plate table and log summary
 # are recorded in validation/dem/NAME, then coarse-grained and compared with the
 # continuum model; then the atlas report of every recorded run with energy.txt
-# (validation/dem/atlas_report; skipped while no recorded run has one). A run that finished (DEM_OUT/NAME/DONE) is not run again.
+# (validation/dem/atlas_report; skipped while no recorded run has one) and the closures
+# fitted to each compared atlas run against those measured from its grains
+# (validation/dem/atlas_closures). A run that finished (DEM_OUT/NAME/DONE) is not run again.
 # Every config is run, the atlas's ten (validation/dem/atlas_*.toml) included: about 28
 # CPU hours for those (validation/dem/README.md); DEM_CONFIGS="..." runs a selection.
 DEM_OUT ?= dem-runs
@@ -97,6 +99,9 @@ dem: $(VENV)/.installed-dem
 	@if ls validation/dem/*/energy.txt >/dev/null 2>&1; then \
 	  $(BIN)/segen dem-atlas validation/dem -o validation/dem/atlas_report; \
 	else echo "dem-atlas: no recorded run with energy.txt yet"; fi
+	@if ls validation/dem/atlas_*/compare.json >/dev/null 2>&1; then \
+	  $(BIN)/python validation/dem/atlas_closures.py validation/dem -o validation/dem/atlas_closures; \
+	else echo "atlas_closures: no compared atlas run yet"; fi
 
 # The same suite in a throwaway environment with the newest release of every dependency
 # (not part of CI): a release that breaks segen is found here, on purpose, before a user

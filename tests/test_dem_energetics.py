@@ -136,10 +136,14 @@ def test_the_distance_section_counts_the_runs_the_measured_closures_bring_closer
     text = "\n".join(_distance_section(rows))
     assert "| a | 0.1; 0.05 | 0.1; 0.1 | 0.13; 0.1 | 0.1; 0.1 | 0.01; 0.01 | 0.8; 0.4 |" in text
     assert ("RMS 0.11-0.13 with the paper's closures, 0.1-0.15 with the measured ones, "
-            "which bring it closer in 1 of 2 run(s)") in text
+            "which bring it closer in 1 of 2 run(s) with both") in text
     assert "0.8 with the paper's closures, 0.4 with the measured ones" in text
     assert "No run has" in "\n".join(_distance_section([{"name": "c",
                                                            "continuum_distance": None}]))
+    # a run without the measured closures' value is not counted among the comparable
+    third = _distance(tmp_path / "c", [0.1] * 6, [0.1, 0.1, None, 0.1, 0.1, 0.1])
+    rows.append({"name": "c", "continuum_distance": continuum_distance(third)})
+    assert "closer in 1 of 2 run(s) with both" in "\n".join(_distance_section(rows))
 
 
 def _table(n=400, bias=0.0, seed=0):

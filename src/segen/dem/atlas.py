@@ -291,6 +291,7 @@ def _pair(d: Mapping[str, Any], key: str) -> str:
 
 
 def _range(values: Sequence[float | None]) -> str:
+    """``lo-hi`` of the values that are not None (one value once; ``n/a`` for none)."""
     v = [x for x in values if x is not None]
     if not v:
         return "n/a"
@@ -306,7 +307,8 @@ def _distance_section(rows: list[dict[str, Any]],
              "RMS differences between each run's coarse-grained fields and segen's "
              "continuum shear cell at the same parameters (`segen dem-compare`, its "
              "`compare.json`), with the paper's closures and with the closures measured "
-             "from the run (mu(I), cA, cB; cE the paper's): steady u/u0 and phi_s over "
+             "from the run (mu(I), cA, cB, and cE as `segen dem-compare` measured or held "
+             "it): steady u/u0 and phi_s over "
              "the layer, phi_s(z, t) and the separation (z_l - z_s)/h over the whole "
              "record, E_gp over rho Phi_b g h^2; and the ratio of the segregation times "
              "(strain to 1 - 1/e of the separation's change), DEM / segen: below 1 the "
@@ -319,12 +321,13 @@ def _distance_section(rows: list[dict[str, Any]],
                      "(z_l - z_s)/h", "E_gp", "segregation time DEM / segen"], body)
     d = [r["continuum_distance"] for r in have]
     st = "rms_phi_space_time"
-    better = [x for x in d if x["paper"][st] is not None and x["measured"][st] is not None
-              and x["measured"][st] < x["paper"][st]]
+    both = [x for x in d if x["paper"][st] is not None and x["measured"][st] is not None]
+    better = [x for x in both if x["measured"][st] < x["paper"][st]]
     ratio = "segregation_time_ratio_dem_over_continuum"
     lines += ["", f"phi_s(z, t) over the record: RMS {_range([x['paper'][st] for x in d])} "
               f"with the paper's closures, {_range([x['measured'][st] for x in d])} with the "
-              f"measured ones, which bring it closer in {len(better)} of {len(d)} run(s). "
+              f"measured ones, which bring it closer in {len(better)} of {len(both)} "
+              "run(s) with both. "
               f"Steady u/u0: {_range([x['paper']['rms_u'] for x in d])} and "
               f"{_range([x['measured']['rms_u'] for x in d])}. Segregation time DEM / segen: "
               f"{_range([x['paper'][ratio] for x in d])} with the paper's closures, "

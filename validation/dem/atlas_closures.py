@@ -1,0 +1,254 @@
+"""The closures measured from the grains against the closures that fit phi(z, t).
+
+    python validation/dem/atlas_closures.py validation/dem -o validation/dem/atlas_closures
+        [--cells 40] [-q]
+
+For every atlas run folder (``atlas_*`` with ``fields.nc``, ``run.json`` and the
+``compare.json`` of ``segen dem-compare``), the paper's segregation law
+(``trewhela2021``, ``cE`` held at the paper's) and diffusivity law (``D = cA |gammadot|
+dbar^2``) are fitted to the run's phi_s(z, t) by ``segen calibrate``'s least squares
+(:func:`segen.calibrate.fit.calibrate`: ``cB`` and ``cA``, 95 % intervals), once with the
+paper's mu(I) and once with the mu(I) measured from the run. Every set of constants is
+scored on the same data by :func:`segen.calibrate.selection.score` (one solve): the
+paper's closures, the measured ones (``compare.json``: ``cA`` from the grains'
+displacement variance, ``cB`` from the segregation flux, mu(I) from the stress and
+shear rate) and the two fits. Writes ``table.md``, ``table.json`` and
+``closures.png``. Works from the committed fields: no LAMMPS.
+
+The question it answers: is the continuum model's form able to follow the grains'
+phi_s(z, t) at all, and if so, how far are the constants measured directly from the
+grains from those that make it do so?
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+FAMILY = "trewhela2021"
+
+
+def _measured(folder: Path) -> tuple[dict[str, float], dict[str, float]]:
+    """``cA``, ``cB``, ``cE`` and ``mu1``, ``mu2``, ``I0`` of ``compare.json``."""
+    c = json.loads((folder / "compare.json").read_text())["closures"]
+    closures = {k: float(c[k]["value"]) for k in ("cA", "cB", "cE")}
+    friction = {"mu1": float(c["mu1"]["value"]), "mu2": float(c["mu2"]["value"]),
+                "I0": float(c["I0"])}
+    return closures, friction
+
+
+def analyse(folder: Path, n_cells: int, progress: Any = None) -> dict[str, Any]:
+    """The fits and scores of one atlas run (see the module docstring)."""
+    from segen.calibrate.fit import calibrate
+    from segen.calibrate.selection import dem_score, run_data, score
+    from segen.laws.parameters import Closures
+
+    run = run_data(folder, n_cells=n_cells)
+    closures, friction = _measured(folder)
+    paper = Closures()
+    base = run.record.parameters
+    measured_rheology = replace(base.rheology, **friction)
+    # the same record, with the mu(I) measured from the run
+    run_mu = replace(run, record=replace(
+        run.record, parameters=replace(base, rheology=measured_rheology)))
+    dem = dem_score(run)
+    info = json.loads((folder / "run.json").read_text())
+    out: dict[str, Any] = {"name": folder.name,
+                           "size_ratio": float(base.material.size_ratio),
+                           "plate_inertial_number": info.get("config", {}).get(
+                               "inertial_number"),
+                           "dem_segregation_strain": dem.segregation_strain,
+                           "measured": {**closures, **friction}}
+    fits = {}
+    for key, r in (("fit, paper mu(I)", run), ("fit, measured mu(I)", run_mu)):
+        cal = calibrate(r.record, FAMILY, ("cB", "cA"), progress=progress)
+        fits[key] = (r, {"cB": cal.values["cB"], "cA": cal.values["cA"]}, cal)
+    sets = {
+        "paper": (run, {"cB": paper.cB, "cA": paper.cA}),
+        "measured": (run_mu, {"cB": closures["cB"], "cA": closures["cA"]}),
+        **{k: (r, c) for k, (r, c, _) in fits.items()},
+    }
+    out["scores"] = {}
+    for key, (r, const) in sets.items():
+        s = score(r, FAMILY, const)
+        out["scores"][key] = {
+            **const, "rms": s.rms, "rms_layer": s.rms_layer, "rms_wall": s.rms_wall,
+            "M": s.M, "segregation_strain": s.segregation_strain,
+            "segregation_time_dem_over_model": dem.segregation_strain / s.segregation_strain
+            if s.segregation_strain and math.isfinite(s.segregation_strain) else None}
+    out["fits"] = {k: {c: {"value": cal.values[c], "low": cal.low[c], "high": cal.high[c]}
+                       for c in ("cB", "cA")} | {"rms": cal.rms, "status": cal.status,
+                                                  "n_solves": cal.n_solves}
+                   for k, (_, _, cal) in fits.items()}
+    return out
+
+
+def _g(v: Any, spec: str = ".3g") -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else \
+        f"{v:{spec}}"
+
+
+def markdown(rows: list[dict[str, Any]], n_cells: int) -> str:
+    """The table of :func:`analyse` over the runs, and what it shows."""
+    keys = ("paper", "measured", "fit, paper mu(I)", "fit, measured mu(I)")
+    lines = [
+        "# The closures measured from the grains against those that fit phi_s(z, t)", "",
+        f"`validation/dem/atlas_closures.py`: segen's shear cell ({n_cells} cells, "
+        "rtol 1e-8, graded start) with the paper's segregation law (`trewhela2021`, cE "
+        "held at the paper's 2.0957) and D = cA |gammadot| dbar^2, against each atlas "
+        "run's coarse-grained phi_s(z, t) between 1 d_l from the wall and 1 d_l from the "
+        "top. Four sets of (cB, cA): the paper's; those measured from the grains "
+        "(`compare.json` of `segen dem-compare`, with the measured mu(I)); and the "
+        "least-squares fits of `segen calibrate` with the paper's and with the measured "
+        "mu(I) (95 % intervals: Gauss-Newton, inflated for residuals correlated in time). "
+        "RMS: of phi_s over the fitted nodes and times; layer: over every node, the "
+        "bottom d_l included; wall: the bottom d_l alone. Segregation time: the strain "
+        "to 1 - 1/e of the separation's change, DEM / model.", ""]
+    head = ["run", "R"]
+    for k in keys:
+        head += [f"cB ({k})", f"cA ({k})", f"RMS ({k})"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["name"], _g(r["size_ratio"])]
+        for k in keys:
+            s = r["scores"][k]
+            if k.startswith("fit"):
+                f = r["fits"][k]
+                cells += [f"{_g(f['cB']['value'])} [{_g(f['cB']['low'])}, "
+                          f"{_g(f['cB']['high'])}]",
+                          f"{_g(f['cA']['value'])} [{_g(f['cA']['low'])}, "
+                          f"{_g(f['cA']['high'])}]", _g(s["rms"])]
+            else:
+                cells += [_g(s["cB"]), _g(s["cA"]), _g(s["rms"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "| run | " + " | ".join(f"RMS layer; wall; segregation time ({k})"
+                                           for k in keys) + " |",
+              "|" + "---|" * (1 + len(keys))]
+    for r in rows:
+        cells = [r["name"]]
+        for k in keys:
+            s = r["scores"][k]
+            cells.append(f"{_g(s['rms_layer'])}; {_g(s['rms_wall'])}; "
+                         f"{_g(s['segregation_time_dem_over_model'])}")
+        lines.append("| " + " | ".join(cells) + " |")
+
+    def span(v: list[float], spec: str) -> str:
+        if not v:
+            return "n/a"
+        lo, hi = f"{min(v):{spec}}", f"{max(v):{spec}}"
+        return lo if lo == hi else f"{lo}-{hi}"
+
+    def rng(key: str, what: str) -> str:
+        return span([r["scores"][key][what] for r in rows
+                     if r["scores"][key][what] is not None], ".3g")
+
+    def ratio(what: str) -> str:
+        return span([r["fits"]["fit, measured mu(I)"][what]["value"] / r["measured"][what]
+                     for r in rows], ".2g")
+
+    seg = "segregation_time_dem_over_model"
+    lines += ["", "## What it shows", "",
+              f"- RMS of phi_s(z, t) over the fitted nodes: paper's closures "
+              f"{rng('paper', 'rms')}, measured {rng('measured', 'rms')}, fitted "
+              f"{rng('fit, paper mu(I)', 'rms')} (paper mu(I)) and "
+              f"{rng('fit, measured mu(I)', 'rms')} (measured mu(I)).",
+              f"- The fitted constants against the measured ones (measured mu(I)): cA "
+              f"{ratio('cA')} times, cB {ratio('cB')} times.",
+              f"- Segregation time DEM / model: paper's {rng('paper', seg)}, measured "
+              f"{rng('measured', seg)}, fitted {rng('fit, measured mu(I)', seg)} "
+              "(measured mu(I)).",
+              f"- In the bottom d_l (not fitted): RMS {rng('fit, measured mu(I)', 'rms_wall')}"
+              " with the fit: the layer of small grains against the wall is not in the "
+              "model."]
+    return "\n".join(lines) + "\n"
+
+
+def figure(rows: list[dict[str, Any]], path: Path) -> None:
+    """cA and cB (measured, fitted) and the RMS of each set, against R."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4.2), layout="constrained")
+    levels = sorted({r["plate_inertial_number"] for r in rows}, key=str)
+    for k, lev in enumerate(levels):
+        sel = sorted((r for r in rows if r["plate_inertial_number"] == lev),
+                     key=lambda r: r["size_ratio"])
+        name = f"plate I {lev:g}" if isinstance(lev, (int, float)) else "plate I ?"
+        R = [r["size_ratio"] for r in sel]
+        c = f"C{k}"
+        for j, const in enumerate(("cA", "cB")):
+            f = [r["fits"]["fit, measured mu(I)"][const] for r in sel]
+            ax[j].errorbar(R, [x["value"] for x in f],
+                           yerr=[[x["value"] - x["low"] for x in f],
+                                 [x["high"] - x["value"] for x in f]],
+                           fmt="o-", color=c, capsize=3, label=f"{name}: fitted")
+            ax[j].plot(R, [r["measured"][const] for r in sel], "s:", color=c, mfc="none",
+                       label=f"{name}: measured from the grains")
+        for key, mk, ls in (("paper", "^", ":"), ("measured", "s", "--"),
+                            ("fit, measured mu(I)", "o", "-")):
+            ax[2].plot(R, [r["scores"][key]["rms"] for r in sel], marker=mk, ls=ls,
+                       color=c, mfc="none" if key != "fit, measured mu(I)" else c,
+                       label=f"{name}: {key}")
+    from segen.laws.parameters import Closures
+
+    for j, const in enumerate(("cA", "cB")):
+        ax[j].axhline(getattr(Closures(), const), color="0.5", lw=0.8, label="the paper's")
+        ax[j].set(xlabel="size ratio R", ylabel=const, ylim=(0, None))
+    ax[0].set_title("(a) diffusivity: D = cA |gammadot| dbar^2")
+    ax[1].set_title("(b) segregation: cB (cE the paper's)")
+    ax[2].set(xlabel="size ratio R", ylabel="RMS of phi_s(z, t)", ylim=(0, None),
+              title="(c) misfit of each set of constants")
+    for a in ax:
+        a.legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from segen.core.errors import InputError
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("folder", help="folder of DEM run folders (validation/dem)")
+    p.add_argument("-o", "--out", required=True, help="output folder")
+    p.add_argument("--cells", type=int, default=40, help="cells of the solves (40)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    args = p.parse_args(argv)
+    try:
+        if args.cells < 4:
+            raise InputError(f"--cells {args.cells}: at least 4")
+        folder = Path(args.folder)
+        if not folder.is_dir():
+            raise InputError(f"{folder}: no such folder")
+        runs = sorted(d for d in folder.glob("atlas_*") if d.is_dir()
+                      and all((d / f).exists() for f in
+                              ("fields.nc", "run.json", "compare.json")))
+        if not runs:
+            raise InputError(f"{folder}: no atlas_* folder with fields.nc, run.json and "
+                             "compare.json")
+        rows = []
+        for d in runs:
+            if not args.quiet:
+                print(f"atlas_closures: {d.name}", file=sys.stderr, flush=True)
+            rows.append(analyse(d, args.cells))
+    except InputError as e:
+        print(f"atlas_closures: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.json").write_text(json.dumps(rows, indent=1))
+    (out / "table.md").write_text(markdown(rows, args.cells))
+    figure(rows, out / "closures.png")
+    if not args.quiet:
+        print(f"atlas_closures: {out / 'table.md'}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
