@@ -95,7 +95,8 @@ dem: $(VENV)/.installed-dem
 	  $(BIN)/segen coarse-grain $$run/dumps/particles.dump -o $$rec/fields.nc; \
 	  $(BIN)/segen dem-compare $$run -o $$rec; \
 	done
-	$(BIN)/python validation/dem/calibration.py validation/dem -o validation/dem/calibration
+	$(BIN)/python validation/dem/calibration.py validation/dem --exclude 'atlas_*' \
+	  -o validation/dem/calibration
 	@if ls validation/dem/*/energy.txt >/dev/null 2>&1; then \
 	  $(BIN)/segen dem-atlas validation/dem -o validation/dem/atlas_report; \
 	else echo "dem-atlas: no recorded run with energy.txt yet"; fi

@@ -150,4 +150,6 @@ def test_the_table_script_refuses_bad_input_with_one_line(tmp_path, capsys):
     shutil.copy(DEM / "run.json", run / "run.json")
     assert "unknown closure family" in _one_line(
         capsys, [str(tmp_path), "-o", out, "-q", "--families", "trewhela2021,gajjar2014"])
+    assert "every run folder is excluded (r*)" in _one_line(
+        capsys, [str(tmp_path), "-o", out, "-q", "--exclude", "r*"])
     assert not (tmp_path / "out").exists()

@@ -1,7 +1,8 @@
 """Closure families across the DEM reference runs: the table and figures of calibrate.
 
     python validation/dem/calibration.py validation/dem -o validation/dem/calibration
-        [--families trewhela2021,schlick2015,...] [--jobs N] [--from-table] [-q]
+        [--families trewhela2021,schlick2015,...] [--exclude 'atlas_*'] [--jobs N]
+        [--from-table] [-q]
 
 Every sub-folder of the first argument with a ``fields.nc`` (and its ``run.json``) is a
 run; every family is fitted to each run, and each family's constants fitted jointly to
@@ -15,6 +16,7 @@ with one line, as the segen command does.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import os
 import sys
 
@@ -37,6 +39,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated families (default: %(default)s)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="processes for the fits (default %(default)s)")
+    p.add_argument("--exclude", action="append", default=[], metavar="PATTERN",
+                   help="leave out the run folders whose name matches this shell pattern "
+                        "(repeatable; make dem leaves out 'atlas_*')")
     p.add_argument("--from-table", action="store_true", help="no fits: write the table "
                    "and figures again from OUT/table.json (a solve per figure)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
@@ -45,7 +50,12 @@ def main(argv: list[str] | None = None) -> int:
         families = [f.strip() for f in args.families.split(",") if f.strip()]
         if args.jobs < 1:
             raise InputError(f"--jobs {args.jobs}: must be at least 1")
-        runs = [run_data(f) for f in dem_run_folders(args.folder)]
+        folders = [f for f in dem_run_folders(args.folder)
+                   if not any(fnmatch.fnmatchcase(f.name, x) for x in args.exclude)]
+        if not folders:
+            raise InputError(f"{args.folder}: every run folder is excluded "
+                             f"({', '.join(args.exclude)})")
+        runs = [run_data(f) for f in folders]
         if not args.quiet:
             print(f"calibration: {len(families)} families x {len(runs)} runs "
                   f"({', '.join(r.name for r in runs)}), {args.jobs} process(es)",
