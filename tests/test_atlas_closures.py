@@ -78,3 +78,17 @@ def test_the_summary_states_the_ranges_and_ratios_of_its_rows():
     # a missing ratio is left out of its range, not counted as zero
     assert "paper's 0.7-1.5, measured 0.6, fitted 0.95-1.1" in text
     assert "| a | 1.5 | 1 | 0.1 | 0.1 |" in text
+
+
+def test_the_joint_fits_are_tabled_beside_each_runs_own_fit():
+    rows = [_row("a", 1.5, [0.10, 0.09, 0.06, 0.05], {"cA": 0.05, "cB": 0.5},
+                 {"cA": 0.10, "cB": 0.55}, [1.5, 0.6, 1.0, 1.1])]
+    level = {"plate_inertial_number": 0.3, "fitted": ["cB", "cE", "cA"],
+             "values": {"cB": 1.15, "cE": 1e-6, "cA": 0.11}, "n_solves": 300,
+             "runs": {"a": {"rms": 0.07, "segregation_time_dem_over_model": 0.98}}}
+    text = _script().markdown(rows, 40, [level])
+    assert "## One set of constants for every size ratio of a shear level" in text
+    # the run's own fit (measured mu(I)) is its fourth RMS, 0.05
+    assert ("| 0.3 | cB, cE, cA | cB = 1.15, cE = 1e-06, cA = 0.11 | a | 0.07 | 0.98 | "
+            "0.05 |") in text
+    assert "One set of constants" not in _script().markdown(rows, 40)

@@ -12,8 +12,10 @@ paper's mu(I) and once with the mu(I) measured from the run. Every set of consta
 scored on the same data by :func:`segen.calibrate.selection.score` (one solve): the
 paper's closures, the measured ones (``compare.json``: ``cA`` from the grains'
 displacement variance, ``cB`` from the segregation flux, mu(I) from the stress and
-shear rate) and the two fits. Writes ``table.md``, ``table.json`` and
-``closures.png``. Works from the committed fields: no LAMMPS.
+shear rate) and the two fits. Then, for each shear level, one set of constants fitted
+to all its size ratios at once (:func:`joint_by_level`: ``cB``, ``cA``, and ``cB``,
+``cE``, ``cA``). Writes ``table.md``, ``table.json`` and ``closures.png``. Works from
+the committed fields: no LAMMPS.
 
 The question it answers: is the continuum model's form able to follow the grains'
 phi_s(z, t) at all, and if so, how far are the constants measured directly from the
@@ -42,20 +44,40 @@ def _measured(folder: Path) -> tuple[dict[str, float], dict[str, float]]:
     return closures, friction
 
 
+def _runs(folder: Path, n_cells: int) -> tuple[Any, Any]:
+    """The run's :class:`~segen.calibrate.selection.RunData`, with the paper's mu(I) and
+    with the mu(I) measured from the run (``compare.json``)."""
+    from segen.calibrate.selection import run_data
+
+    run = run_data(folder, n_cells=n_cells)
+    _, friction = _measured(folder)
+    base = run.record.parameters
+    measured_rheology = replace(base.rheology, **friction)
+    return run, replace(run, record=replace(
+        run.record, parameters=replace(base, rheology=measured_rheology)))
+
+
+def _scored(run: Any, const: dict[str, float], dem_strain: float) -> dict[str, Any]:
+    """:func:`segen.calibrate.selection.score` of ``const`` on ``run``, as a mapping."""
+    from segen.calibrate.selection import score
+
+    s = score(run, FAMILY, const)
+    return {**const, "rms": s.rms, "rms_layer": s.rms_layer, "rms_wall": s.rms_wall,
+            "M": s.M, "segregation_strain": s.segregation_strain,
+            "segregation_time_dem_over_model": dem_strain / s.segregation_strain
+            if s.segregation_strain and math.isfinite(s.segregation_strain) else None}
+
+
 def analyse(folder: Path, n_cells: int, progress: Any = None) -> dict[str, Any]:
     """The fits and scores of one atlas run (see the module docstring)."""
     from segen.calibrate.fit import calibrate
-    from segen.calibrate.selection import dem_score, run_data, score
+    from segen.calibrate.selection import dem_score
     from segen.laws.parameters import Closures
 
-    run = run_data(folder, n_cells=n_cells)
+    run, run_mu = _runs(folder, n_cells)
     closures, friction = _measured(folder)
     paper = Closures()
     base = run.record.parameters
-    measured_rheology = replace(base.rheology, **friction)
-    # the same record, with the mu(I) measured from the run
-    run_mu = replace(run, record=replace(
-        run.record, parameters=replace(base, rheology=measured_rheology)))
     dem = dem_score(run)
     info = json.loads((folder / "run.json").read_text())
     out: dict[str, Any] = {"name": folder.name,
@@ -73,18 +95,47 @@ def analyse(folder: Path, n_cells: int, progress: Any = None) -> dict[str, Any]:
         "measured": (run_mu, {"cB": closures["cB"], "cA": closures["cA"]}),
         **{k: (r, c) for k, (r, c, _) in fits.items()},
     }
-    out["scores"] = {}
-    for key, (r, const) in sets.items():
-        s = score(r, FAMILY, const)
-        out["scores"][key] = {
-            **const, "rms": s.rms, "rms_layer": s.rms_layer, "rms_wall": s.rms_wall,
-            "M": s.M, "segregation_strain": s.segregation_strain,
-            "segregation_time_dem_over_model": dem.segregation_strain / s.segregation_strain
-            if s.segregation_strain and math.isfinite(s.segregation_strain) else None}
+    out["scores"] = {key: _scored(r, const, dem.segregation_strain)
+                     for key, (r, const) in sets.items()}
     out["fits"] = {k: {c: {"value": cal.values[c], "low": cal.low[c], "high": cal.high[c]}
                        for c in ("cB", "cA")} | {"rms": cal.rms, "status": cal.status,
                                                   "n_solves": cal.n_solves}
                    for k, (_, _, cal) in fits.items()}
+    return out
+
+
+#: The constants of each joint fit over a shear level's runs.
+JOINT_FITS = (("cB", "cA"), ("cB", "cE", "cA"))
+
+
+def joint_by_level(folders: list[Path], rows: list[dict[str, Any]], n_cells: int
+                   ) -> list[dict[str, Any]]:
+    """One set of constants for all the size ratios of a shear level.
+
+    For each plate inertial number with at least two runs, the constants of
+    :data:`JOINT_FITS` fitted to all its runs at once
+    (:func:`segen.calibrate.selection.fit_joint`, the mu(I) measured from each run), and
+    each run scored with them: does the law's dependence on R, ``S(R) = (R - 1) + cE
+    (R - 1)^2``, carry the grains from one size ratio to the next? The fit's bounds are
+    those of ``segen calibrate`` (1e-6 to 1e4): a constant at 1e-6 is at its bound.
+    """
+    from segen.calibrate.selection import fit_joint
+
+    by_level: dict[Any, list[int]] = {}
+    for k, r in enumerate(rows):
+        by_level.setdefault(r["plate_inertial_number"], []).append(k)
+    out = []
+    for level, idx in sorted(by_level.items(), key=lambda kv: str(kv[0])):
+        if len(idx) < 2:
+            continue
+        runs = [_runs(folders[k], n_cells)[1] for k in idx]
+        for fit in JOINT_FITS:
+            values, _, n_solves = fit_joint([r.record for r in runs], FAMILY, fit)
+            out.append({
+                "plate_inertial_number": level, "fitted": list(fit), "values": values,
+                "n_solves": n_solves,
+                "runs": {rows[k]["name"]: _scored(r, values, rows[k]["dem_segregation_strain"])
+                         for k, r in zip(idx, runs, strict=True)}})
     return out
 
 
@@ -93,8 +144,10 @@ def _g(v: Any, spec: str = ".3g") -> str:
         f"{v:{spec}}"
 
 
-def markdown(rows: list[dict[str, Any]], n_cells: int) -> str:
-    """The table of :func:`analyse` over the runs, and what it shows."""
+def markdown(rows: list[dict[str, Any]], n_cells: int,
+             levels: list[dict[str, Any]] | None = None) -> str:
+    """The table of :func:`analyse` over the runs, and what it shows; the joint fits of
+    :func:`joint_by_level` after it, where given."""
     keys = ("paper", "measured", "fit, paper mu(I)", "fit, measured mu(I)")
     lines = [
         "# The closures measured from the grains against those that fit phi_s(z, t)", "",
@@ -165,6 +218,24 @@ def markdown(rows: list[dict[str, Any]], n_cells: int) -> str:
               f"- In the bottom d_l (not fitted): RMS {rng('fit, measured mu(I)', 'rms_wall')}"
               " with the fit: the layer of small grains against the wall is not in the "
               "model."]
+    if levels:
+        lines += ["", "## One set of constants for every size ratio of a shear level", "",
+                  "`fit_joint` of `segen calibrate` over all the runs of a plate inertial "
+                  "number at once (the measured mu(I) of each run), and each run scored "
+                  "with the joint constants: RMS of phi_s(z, t) over its fitted nodes; "
+                  "segregation time DEM / model. A constant at 1e-06 is at the fit's "
+                  "lower bound. Beside them: the run's own fit (cB, cA).", ""]
+        lines += ["| plate I | fitted | constants | run | RMS | segregation time | "
+                  "RMS, the run's own fit |", "|---|---|---|---|---|---|---|"]
+        own = {r["name"]: r["scores"]["fit, measured mu(I)"]["rms"] for r in rows}
+        for lv in levels:
+            const = ", ".join(f"{k} = {v:.3g}" for k, v in lv["values"].items())
+            for name, sc in lv["runs"].items():
+                lines.append(f"| {_g(lv['plate_inertial_number'])} | "
+                             f"{', '.join(lv['fitted'])} | {const} | {name} | "
+                             f"{_g(sc['rms'])} | "
+                             f"{_g(sc['segregation_time_dem_over_model'])} | "
+                             f"{_g(own.get(name))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -237,13 +308,17 @@ def main(argv: list[str] | None = None) -> int:
             if not args.quiet:
                 print(f"atlas_closures: {d.name}", file=sys.stderr, flush=True)
             rows.append(analyse(d, args.cells))
+        if not args.quiet:
+            print("atlas_closures: joint fits by shear level", file=sys.stderr, flush=True)
+        levels = joint_by_level(runs, rows, args.cells)
     except InputError as e:
         print(f"atlas_closures: {e}", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "table.json").write_text(json.dumps(rows, indent=1))
-    (out / "table.md").write_text(markdown(rows, args.cells))
+    (out / "table.json").write_text(json.dumps({"runs": rows, "levels": levels},
+                                               indent=1))
+    (out / "table.md").write_text(markdown(rows, args.cells, levels))
     figure(rows, out / "closures.png")
     if not args.quiet:
         print(f"atlas_closures: {out / 'table.md'}", file=sys.stderr)
