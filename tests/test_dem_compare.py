@@ -197,3 +197,14 @@ def test_gpe_terms_agree_with_the_trapezoidal_rule_on_the_fields(tmp_path):
                                atol=1e-12 * np.abs(gps).max())
     np.testing.assert_allclose(paper["Psi_gpd"], gpd, rtol=1e-12,
                                atol=1e-12 * np.abs(gpd).max())
+
+
+def test_weighted_rms_weights_heights_and_leaves_out_the_missing():
+    """By hand: (1*1 + 1*4 + 3*9) / (1 + 1 + 3) = 6.4; the NaN entry (weight 3) is out."""
+    from segen.dem.compare import weighted_rms
+
+    err = np.array([[1.0, np.nan], [2.0, 3.0]])
+    assert weighted_rms(err, np.array([1.0, 3.0])) == pytest.approx(math.sqrt(6.4), rel=1e-15)
+    # equal weights: the plain RMS of the finite entries
+    assert weighted_rms(err, np.ones(2)) == pytest.approx(math.sqrt(14 / 3), rel=1e-15)
+    assert math.isnan(weighted_rms(np.full((2, 2), np.nan), np.ones(2)))

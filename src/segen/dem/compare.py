@@ -328,6 +328,22 @@ def segregation_time(t: FloatArray, s: FloatArray, final: float | None = None) -
     return float(t[k - 1] + w * (t[k] - t[k - 1]))
 
 
+def weighted_rms(error: FloatArray, weight: FloatArray) -> float:
+    """``sqrt(sum w e^2 / sum w)`` over the finite entries of ``error`` [unit of error].
+
+    ``weight`` (the solids fraction over its bulk value, per height) broadcasts against
+    ``error`` (times, heights); an entry where the DEM has no value (NaN) is left out of
+    both sums, so that it neither counts as agreement nor dilutes the mean.
+    """
+    e = np.asarray(error, dtype=np.float64)
+    w = np.broadcast_to(np.asarray(weight, dtype=np.float64), e.shape)
+    ok = np.isfinite(e) & np.isfinite(w)
+    total = float(np.sum(w[ok]))
+    if not total > 0:
+        return math.nan
+    return math.sqrt(float(np.sum(w[ok] * e[ok] ** 2)) / total)
+
+
 def degree_of_mixing(z: FloatArray, phi: FloatArray, weight: FloatArray | None = None) -> float:
     """``M = 1 - var(phi) / (phibar (1 - phibar))`` over the layer (``docs/model.md``)."""
     w = np.ones_like(phi) if weight is None else np.nan_to_num(weight)
@@ -574,8 +590,7 @@ def compare_run(
             "rms_u": float(np.sqrt(np.average((u_dem[in_layer] - u_c) ** 2, weights=wl))),
             "rms_phi_steady": float(np.sqrt(np.average((phi_dem[in_layer] - phi_c) ** 2,
                                                        weights=wl))),
-            "rms_phi_space_time": float(np.sqrt(np.nanmean(
-                (np.nan_to_num(phi[:, in_layer]) - phi_ct) ** 2 * wl))),
+            "rms_phi_space_time": weighted_rms(phi[:, in_layer] - phi_ct, wl),
             "rms_separation": float(np.sqrt(np.mean((sep_dem - sep_ct) ** 2))),
             "rms_E_gp": float(np.sqrt(np.mean((dem.E_gp - E_ct) ** 2))),
             "E_gp_steady": s.get("E_gp"),
