@@ -53,6 +53,18 @@ def test_the_measured_closures_are_those_of_compare_json():
     assert friction == {"mu1": c["mu1"]["value"], "mu2": c["mu2"]["value"], "I0": c["I0"]}
 
 
+def test_measured_closures_a_continuum_cannot_run_are_refused(tmp_path, capsys):
+    run = tmp_path / "atlas_bad"
+    run.mkdir()
+    for f in ("fields.nc", "run.json"):
+        shutil.copy(ATLAS_RUN / f, run / f)
+    cmp = json.loads((ATLAS_RUN / "compare.json").read_text())
+    cmp["closures"]["mu2"]["value"] = 0.5 * cmp["closures"]["mu1"]["value"]
+    (run / "compare.json").write_text(json.dumps(cmp))
+    err = _refused(capsys, [str(tmp_path), "-o", str(tmp_path / "out")])
+    assert "atlas_bad: the measured closures of compare.json are not usable" in err
+
+
 def _row(name, R, rms, measured, fitted, ratio):
     """A row of analyse(): rms and segregation-time ratio per set, constants."""
     scores = {k: {"cB": 1.0, "cA": 0.1, "rms": rms[i], "rms_layer": 0.2, "rms_wall": 0.3,

@@ -36,11 +36,24 @@ FAMILY = "trewhela2021"
 
 
 def _measured(folder: Path) -> tuple[dict[str, float], dict[str, float]]:
-    """``cA``, ``cB``, ``cE`` and ``mu1``, ``mu2``, ``I0`` of ``compare.json``."""
+    """``cA``, ``cB``, ``cE`` and ``mu1``, ``mu2``, ``I0`` of ``compare.json``.
+
+    Refused (:class:`~segen.core.errors.InputError`) where ``segen dem-compare`` could not
+    run a continuum with them either: not finite, ``cA <= 0``, ``cB < 0`` or not
+    ``mu2 > mu1 > 0``.
+    """
+    from segen.core.errors import InputError
+
     c = json.loads((folder / "compare.json").read_text())["closures"]
     closures = {k: float(c[k]["value"]) for k in ("cA", "cB", "cE")}
     friction = {"mu1": float(c["mu1"]["value"]), "mu2": float(c["mu2"]["value"]),
                 "I0": float(c["I0"])}
+    values = [*closures.values(), *friction.values()]
+    if not (all(math.isfinite(v) for v in values) and closures["cA"] > 0
+            and closures["cB"] >= 0 and friction["mu2"] > friction["mu1"] > 0):
+        raise InputError(f"{folder.name}: the measured closures of compare.json are not "
+                         "usable for a continuum run (" + ", ".join(
+                             f"{k} {v:.3g}" for k, v in (closures | friction).items()) + ")")
     return closures, friction
 
 
@@ -303,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
         if not runs:
             raise InputError(f"{folder}: no atlas_* folder with fields.nc, run.json and "
                              "compare.json")
+        for d in runs:  # every run's closures checked before the first fit
+            _measured(d)
         rows = []
         for d in runs:
             if not args.quiet:
