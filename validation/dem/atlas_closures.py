@@ -57,6 +57,12 @@ def _measured(folder: Path) -> tuple[dict[str, float], dict[str, float]]:
     return closures, friction
 
 
+def _measured_intervals(folder: Path) -> dict[str, list[float | None]]:
+    """The 95 % intervals ``[low, high]`` of the measured ``cA`` and ``cB``."""
+    c = json.loads((folder / "compare.json").read_text())["closures"]
+    return {k: [c[k].get("low"), c[k].get("high")] for k in ("cA", "cB")}
+
+
 def _runs(folder: Path, n_cells: int) -> tuple[Any, Any]:
     """The run's :class:`~segen.calibrate.selection.RunData`, with the paper's mu(I) and
     with the mu(I) measured from the run (``compare.json``)."""
@@ -98,7 +104,8 @@ def analyse(folder: Path, n_cells: int, progress: Any = None) -> dict[str, Any]:
                            "plate_inertial_number": info.get("config", {}).get(
                                "inertial_number"),
                            "dem_segregation_strain": dem.segregation_strain,
-                           "measured": {**closures, **friction}}
+                           "measured": {**closures, **friction},
+                           "measured_interval": _measured_intervals(folder)}
     fits = {}
     for key, r in (("fit, paper mu(I)", run), ("fit, measured mu(I)", run_mu)):
         cal = calibrate(r.record, FAMILY, ("cB", "cA"), progress=progress)
@@ -173,8 +180,9 @@ def markdown(rows: list[dict[str, Any]], n_cells: int,
         "least-squares fits of `segen calibrate` with the paper's and with the measured "
         "mu(I) (95 % intervals: Gauss-Newton, inflated for residuals correlated in time). "
         "RMS: of phi_s over the fitted nodes and times; layer: over every node, the "
-        "bottom d_l included; wall: the bottom d_l alone. Segregation time: the strain "
-        "to 1 - 1/e of the separation's change, DEM / model.", ""]
+        "bottom d_l included; wall: the bottom d_l alone (the fits minimise the "
+        "residual weighted by its estimated scatter, not this plain RMS). Segregation "
+        "time: the strain to 1 - 1/e of the separation's change, DEM / model.", ""]
     head = ["run", "R"]
     for k in keys:
         head += [f"cB ({k})", f"cA ({k})", f"RMS ({k})"]
@@ -236,8 +244,10 @@ def markdown(rows: list[dict[str, Any]], n_cells: int,
                   "`fit_joint` of `segen calibrate` over all the runs of a plate inertial "
                   "number at once (the measured mu(I) of each run), and each run scored "
                   "with the joint constants: RMS of phi_s(z, t) over its fitted nodes; "
-                  "segregation time DEM / model. A constant at 1e-06 is at the fit's "
-                  "lower bound. Beside them: the run's own fit (cB, cA).", ""]
+                  "segregation time DEM / model. Each run weighs by its number of data. "
+                  "The search is in the log of the constants, bounded below by 1e-06: "
+                  "a constant near 1e-06 is pushed to zero. Beside them: the run's own "
+                  "fit (cB, cA).", ""]
         lines += ["| plate I | fitted | constants | run | RMS | segregation time | "
                   "RMS, the run's own fit |", "|---|---|---|---|---|---|---|"]
         own = {r["name"]: r["scores"]["fit, measured mu(I)"]["rms"] for r in rows}
@@ -273,8 +283,13 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
                            yerr=[[x["value"] - x["low"] for x in f],
                                  [x["high"] - x["value"] for x in f]],
                            fmt="o-", color=c, capsize=3, label=f"{name}: fitted")
-            ax[j].plot(R, [r["measured"][const] for r in sel], "s:", color=c, mfc="none",
-                       label=f"{name}: measured from the grains")
+            m = [r["measured"][const] for r in sel]
+            lo = [r["measured_interval"][const][0] for r in sel]
+            hi = [r["measured_interval"][const][1] for r in sel]
+            err = [[v - (v if a is None else a) for v, a in zip(m, lo, strict=True)],
+                   [(v if b is None else b) - v for v, b in zip(m, hi, strict=True)]]
+            ax[j].errorbar([x + 0.01 for x in R], m, yerr=err, fmt="s:", color=c,
+                           mfc="none", capsize=3, label=f"{name}: measured from the grains")
         for key, mk, ls in (("paper", "^", ":"), ("measured", "s", "--"),
                             ("fit, measured mu(I)", "o", "-")):
             ax[2].plot(R, [r["scores"][key]["rms"] for r in sel], marker=mk, ls=ls,
