@@ -55,7 +55,7 @@ def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any,
     colours = [f"C{k % 10}" for k in range(len(rows))]
 
     # --- Figure 3: partition, Ri(Pe_sr), M(Pe) ---------------------------------------
-    fig, ax = plt.subplots(1, 3, figsize=(14, 4.4), layout="constrained")
+    fig, ax = plt.subplots(1, 3, figsize=(14, 5.8), layout="constrained")
     for r, c in zip(rows, colours, strict=True):
         s = r.get("continuum") or {}
         if _finite(r["Pe_sr"]):
@@ -114,8 +114,11 @@ def atlas_figures(out: Path, rows: Sequence[Mapping[str, Any]], fit: Any,
     ax[2].set(xlabel="Pe", ylabel="M", ylim=(0, 1.05), title="(c) degree of mixing")
     from matplotlib.ticker import NullFormatter
 
-    for a in ax:
-        a.legend(fontsize=7)
+    for k, a in enumerate(ax):
+        if k == 1:  # one entry a run: below the axes, where it hides no point
+            a.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)
+        else:
+            a.legend(fontsize=7)
         # the minor labels of a short log axis overlap
         a.xaxis.set_minor_formatter(NullFormatter())
     fig.savefig(figdir / "figure3.png", dpi=110)
