@@ -230,6 +230,17 @@ def test_phase_time_of_a_cosine():
     assert never["time"] is None and not never["positive_then_negative"]
 
 
+def test_phase_tail_is_the_last_fifth_with_its_batch_means_error():
+    # 100 samples: the last fifth is 5 blocks of 4 with means 1..5 (by hand: mean 3,
+    # standard error sqrt(2.5 / 5))
+    p = np.concatenate([np.linspace(1.0, -1.0, 80), np.repeat([1.0, 2, 3, 4, 5], 4)])
+    q = phase_time(np.arange(100.0), p, window=1)
+    assert q["tail"] == pytest.approx(3.0, abs=1e-12)
+    assert q["tail_standard_error"] == pytest.approx(math.sqrt(0.5), abs=1e-12)
+    assert not q["positive_then_negative"]  # it ends positive
+    assert phase_time(np.arange(6.0), np.ones(6))["tail_standard_error"] is None
+
+
 def _row(pe_sr, ri, pe, M, phase=True, t_ke=1.0, t_gp=50.0):
     return {"Pe_sr": pe_sr, "Ri": ri, "Pe": pe, "M": M, "Psi_gps_negative": 1.0,
             "phase": {"time": 10.0 if phase else None, "positive_then_negative": phase,
@@ -263,3 +274,22 @@ def test_verdicts_follow_the_numbers():
     late = [_row(0.1, 1.0, 5.0, 0.5, t_ke=2.0, t_gp=None) | {"strain_of_record": 100.0}]
     assert verdicts(late)[2]["verdict"] == "matches"
     json.dumps(verdicts(rows))  # plain strings
+    # a steady Psi_gpd within 2 standard errors of zero is named in the evidence
+    flat = [_row(0.1, 1.0, 5.0, 0.5) | {"name": "a"}, _row(0.2, 0.8, 6.0, 0.4) | {"name": "b"}]
+    flat[0]["phase"] |= {"tail": -1e-5, "tail_standard_error": 1e-5}
+    flat[1]["phase"] |= {"tail": -1e-4, "tail_standard_error": 1e-5}
+    evidence = verdicts(flat)[1]["evidence"]
+    assert "within 2 standard errors of zero in 1 run(s) (a)" in evidence
+    assert "zero in" not in verdicts(flat[1:])[1]["evidence"]
+
+
+def test_the_report_orders_runs_by_size_ratio_then_shear_not_by_name():
+    from segen.dem.atlas import in_report_order
+
+    rows = [{"name": n, "size_ratio": r, "plate_inertial_number": i}
+            for n, r, i in [("atlas_r2_i0.3", 2.0, 0.3), ("atlas_r2.5_i0.1", 2.5, 0.1),
+                            ("atlas_r2_i0.1", 2.0, 0.1), ("other_r2", 2.0, None),
+                            ("atlas_r1.25_i0.3", 1.25, 0.3)]]
+    assert sorted(r["name"] for r in rows)[1] == "atlas_r2.5_i0.1"  # names mislead
+    assert [r["name"] for r in in_report_order(rows)] == [
+        "atlas_r1.25_i0.3", "atlas_r2_i0.1", "atlas_r2_i0.3", "other_r2", "atlas_r2.5_i0.1"]

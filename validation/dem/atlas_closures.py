@@ -312,6 +312,7 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     from segen.core.errors import InputError
+    from segen.dem.atlas import in_report_order
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("folder", help="folder of DEM run folders (validation/dem)")
@@ -338,6 +339,9 @@ def main(argv: list[str] | None = None) -> int:
             if not args.quiet:
                 print(f"atlas_closures: {d.name}", file=sys.stderr, flush=True)
             rows.append(analyse(d, args.cells))
+        # The tables by size ratio, then shear (the folder names sort 2.5 before 2).
+        rows = [dict(r) for r in in_report_order(rows)]
+        runs = [folder / r["name"] for r in rows]
         if not args.quiet:
             print("atlas_closures: joint fits by shear level", file=sys.stderr, flush=True)
         levels = joint_by_level(runs, rows, args.cells)

@@ -23,8 +23,8 @@ from typing import Any
 
 from segen.core.errors import InputError
 
-__all__ = ["NEEDED", "LEVEL_SETTINGS", "find_runs", "analyse_run", "fits_by_level",
-           "atlas_report"]
+__all__ = ["NEEDED", "LEVEL_SETTINGS", "find_runs", "analyse_run", "in_report_order",
+           "fits_by_level", "atlas_report"]
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +57,27 @@ def find_runs(paths: Sequence[str | Path]) -> tuple[list[Path], dict[str, list[s
             else:
                 runs.append(d)
     return runs, skipped
+
+
+def in_report_order(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The analysed runs in the order of the report: by size ratio, then plate I.
+
+    Folder names do not sort that way (``atlas_r2.5_i0.1`` comes before
+    ``atlas_r2_i0.1``); a run without a plate inertial number (its plate velocity given
+    instead) comes after those with one, and the name breaks a tie.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        :func:`analyse_run` results (``size_ratio`` [1], ``plate_inertial_number`` [1]
+        or None, ``name``).
+    """
+    def key(r: Mapping[str, Any]) -> tuple[float, bool, float, str]:
+        level = r.get("plate_inertial_number")
+        return (float(r["size_ratio"]), level is None,
+                0.0 if level is None else float(level), str(r["name"]))
+
+    return sorted(rows, key=key)
 
 
 def _closures(folder: Path, ds: Any, start: float) -> tuple[dict[str, float], str]:
@@ -527,6 +548,7 @@ def atlas_report(paths: Sequence[str | Path], out: str | Path, *, start: float =
     for d in runs:
         log.info("%s", d.name)
         rows.append(analyse_run(d, start=start, n_cells=n_cells, continuum=continuum))
+    rows = [dict(r) for r in in_report_order(rows)]
     fit = fit_power_law([r["Pe_sr"] for r in rows], [r["Ri"] for r in rows])
     by_level = fits_by_level(rows)
     cont = [r["continuum_calibrated"] or {} for r in rows]

@@ -225,6 +225,18 @@ def balance_time(t: FloatArray, E: FloatArray, scale: FloatArray, *, band: float
     return equilibrium_time(t[k], rate, sc, band)
 
 
+def _tails(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The runs whose steady ``Psi_gpd`` (last fifth) is within 2 standard errors of 0."""
+    near = [str(r.get("name", "?")) for r in rows
+            if r["phase"].get("tail_standard_error") is not None
+            and abs(r["phase"]["tail"]) <= 2 * r["phase"]["tail_standard_error"]]
+    if not near:
+        return ""
+    return (f"; the mean of Psi_gpd over the last fifth of the record is within 2 standard "
+            f"errors of zero in {len(near)} run(s) ({', '.join(near)}), where the steady "
+            "sign is not resolved")
+
+
 def phase_time(t: FloatArray, psi_gpd: FloatArray, window: int | None = None
                ) -> dict[str, Any]:
     """The sign change of ``Psi_gpd`` (positive, then negative): the two energetic phases.
@@ -242,14 +254,17 @@ def phase_time(t: FloatArray, psi_gpd: FloatArray, window: int | None = None
         the noise makes the running mean cross zero more than once, and the change lies
         between the two), ``positive_then_negative`` (it starts positive, crosses, and
         its last fifth is negative on average), ``crossings`` (sign changes of the
-        running mean).
+        running mean), ``tail`` and ``tail_standard_error`` (the mean of ``Psi_gpd``
+        over the last fifth of the record and its batch-means standard error from 5
+        blocks, so that a steady ``Psi_gpd`` that cannot be told from zero shows as
+        such; None for fewer than 10 samples).
     """
     t = np.asarray(t, dtype=float)
     p = np.asarray(psi_gpd, dtype=float)
     n = p.size
     if n < 4:
         return {"time": None, "last_time": None, "positive_then_negative": False,
-                "crossings": 0}
+                "crossings": 0, "tail": None, "tail_standard_error": None}
     w = window if window is not None else max(3, n // 20)
     m = running_mean(p, w)
     s = np.sign(m)
@@ -261,9 +276,15 @@ def phase_time(t: FloatArray, psi_gpd: FloatArray, window: int | None = None
 
     time = at(int(change[0])) if change.size else None
     last = at(int(change[-1])) if change.size else None
-    tail = float(np.mean(p[-max(1, n // 5):]))
+    last_fifth = p[-max(1, n // 5):]
+    tail = float(np.mean(last_fifth))
+    tail_se = None
+    if last_fifth.size >= 10:
+        blocks = [float(np.mean(b)) for b in np.array_split(last_fifth, 5)]
+        tail_se = float(np.std(blocks, ddof=1) / math.sqrt(5))
     return {"time": time, "last_time": last, "crossings": crossings,
-            "positive_then_negative": bool(m[0] > 0 and time is not None and tail < 0)}
+            "positive_then_negative": bool(m[0] > 0 and time is not None and tail < 0),
+            "tail": tail, "tail_standard_error": tail_se}
 
 
 # --- the budgets of the coarse-grained fields beside the grains' ----------------------
@@ -594,6 +615,7 @@ def verdicts(rows: Sequence[Mapping[str, Any]],
                         f"{_range([r['phase']['time'] for r in two])}, last at "
                         f"{_range([r['phase'].get('last_time') for r in two])}"
                         if two else "")
+                     + _tails(rows)
                      + f"; Psi_gps < 0 in {_range([100 * g for g in gps], '.0f')} % of the "
                      "snapshots"),
     })
