@@ -210,3 +210,69 @@ def test_a_study_reports_its_wall_time_and_every_phase(finished_study, capsys):
     assert [p.split(":")[0] for p in phases] == ["report"] * 3
     assert "fits and checks of 3 runs" in phases[0] and "drawing the figures" in phases[1]
     assert phases[2].endswith("report.md")
+
+
+_PROBE = '''
+import ctypes, sys
+from segen.core.signals import Interrupted, stop_signals
+
+# Python code run through PyRun_String, as a compiled module's initialisation runs it
+# (numba's cache imports scipy on the way to a run), with the signal landing inside
+run = ctypes.pythonapi.PyRun_String
+run.restype = ctypes.py_object
+run.argtypes = [ctypes.c_char_p, ctypes.c_int, ctypes.py_object, ctypes.py_object]
+code = b"import os, signal, time\\nos.kill(os.getpid(), signal.SIGINT)\\ntime.sleep(5)\\n"
+with stop_signals():
+    try:
+        run(code, 257, {}, {})  # 257: Py_file_input
+    except Interrupted as e:
+        print("stopped by", e.signum, file=sys.stderr)
+        sys.exit(e.exit_status)
+'''
+
+
+def test_sigint_inside_code_run_by_pyrun_string_ends_with_status_130(tmp_path):
+    # A KeyboardInterrupt that leaves PyRun_String sets CPython's
+    # _Py_UnhandledKeyboardInterrupt, and `python -m` then ends itself by SIGINT at exit
+    # (returncode -2) even though the interrupt was caught and 130 asked for: with
+    # SIGINT as Interrupted the status is the one the command gives.
+    (tmp_path / "probe.py").write_text(_PROBE)
+    env = _env() | {"PYTHONPATH": os.pathsep.join([str(tmp_path), _env()["PYTHONPATH"]])}
+    r = subprocess.run([sys.executable, "-m", "probe"], env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert "stopped by 2" in r.stderr, r.stderr
+    assert r.returncode == 130, r.stderr
+
+
+_FINALISER_PROBE = '''
+import os, signal, sys, time
+from segen.core.signals import Interrupted, stop_signals
+
+
+class Handle:
+    def __del__(self):  # the signal lands while a finaliser runs (as in llvmlite's)
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.2)
+
+
+with stop_signals():
+    try:
+        Handle()  # collected at once
+        for _ in range(500):  # 5 s: long enough for the stop, far shorter than a hang
+            time.sleep(0.01)
+        print("not stopped", file=sys.stderr)
+        sys.exit(0)
+    except Interrupted as e:
+        print("stopped by", e.signum, file=sys.stderr)
+        sys.exit(e.exit_status)
+'''
+
+
+def test_a_stop_signal_inside_a_finaliser_is_not_lost(tmp_path):
+    # Python prints and drops an exception raised in __del__; the stop comes after it
+    (tmp_path / "probe_del.py").write_text(_FINALISER_PROBE)
+    env = _env() | {"PYTHONPATH": os.pathsep.join([str(tmp_path), _env()["PYTHONPATH"]])}
+    r = subprocess.run([sys.executable, "-m", "probe_del"], env=env, capture_output=True,
+                       text=True, timeout=60)
+    assert "stopped by 15" in r.stderr and "Exception ignored" not in r.stderr, r.stderr
+    assert r.returncode == 143, r.stderr

@@ -1,10 +1,16 @@
 """Stop signals and child processes: a clean message for the user, no orphan behind.
 
-* :func:`stop_signals` turns SIGTERM and SIGHUP into :class:`Interrupted` (SIGINT is
-  Python's :class:`KeyboardInterrupt`) in the main thread while a command runs, so that
-  every ``finally`` and ``except BaseException`` on the way (a temporary file, a pool
-  of processes) is run and the command ends with one line and the conventional status
-  ``128 + signal number`` (130 SIGINT, 143 SIGTERM, 129 SIGHUP).
+* :func:`stop_signals` turns SIGINT, SIGTERM and SIGHUP into :class:`Interrupted` in the
+  main thread while a command runs, so that every ``finally`` and ``except
+  BaseException`` on the way (a temporary file, a pool of processes) is run and the
+  command ends with one line and the conventional status ``128 + signal number`` (130
+  SIGINT, 143 SIGTERM, 129 SIGHUP). SIGINT is not left to Python's
+  :class:`KeyboardInterrupt`: a KeyboardInterrupt that passes through Python code run
+  by ``PyRun_String`` (as in the initialisation of some compiled modules, which numba's
+  cache triggers when it imports scipy) sets CPython's
+  ``_Py_UnhandledKeyboardInterrupt``, even if it is caught further out, and the
+  interpreter of ``python -m`` then ends itself by SIGINT at exit whatever status it
+  was given: the exit status would depend on where the signal landed.
 * :func:`die_with_parent` makes a forked child end when its parent does, however the
   parent dies (SIGKILL included): ``prctl(PR_SET_PDEATHSIG)`` on Linux, and everywhere a
   watchdog thread that polls the parent's pid.
@@ -30,6 +36,8 @@ __all__ = ["Interrupted", "stop_signals", "signal_name", "die_with_parent",
 WATCH_PERIOD: Final = 0.5
 #: Seconds a child has, once its parent is gone, to end cleanly before it is ended.
 STOP_GRACE: Final = 5.0
+#: Seconds after which a stop signal that arrived inside a ``__del__`` is sent again.
+FINALISER_RETRY: Final = 0.05
 
 
 class Interrupted(BaseException):
@@ -62,14 +70,28 @@ def signal_name(signum: int) -> str:
         return f"signal {signum}"
 
 
+def _in_finaliser(frame: Any) -> bool:
+    """Whether ``frame`` runs inside a ``__del__`` method (where exceptions are dropped)."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
 @contextmanager
 def stop_signals() -> Iterator[None]:
-    """While in the block, SIGTERM and SIGHUP raise :class:`Interrupted` in the main thread.
+    """While in the block, SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (main thread).
 
     Only the first signal raises: a second one while the first is being handled (the
     temporary files removed, child processes stopped) is not allowed to cut that
     cleanup short. The previous handlers are restored at the end. Outside the main
-    thread (where Python cannot install handlers) the block runs unchanged.
+    thread (where Python cannot install handlers) the block runs unchanged. SIGINT is
+    caught here rather than left to :class:`KeyboardInterrupt`, whose exit status
+    CPython can override (the module docstring). A signal that lands inside a
+    ``__del__`` (llvmlite releases its objects there, while numba compiles or loads its
+    cache), where Python would print the exception and drop it, is sent again
+    :data:`FINALISER_RETRY` seconds later instead of being lost.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -78,12 +100,19 @@ def stop_signals() -> Iterator[None]:
 
     def handler(signum: int, frame: Any) -> None:
         nonlocal raised
-        if not raised:
-            raised = True
-            raise Interrupted(signum)
+        if raised:
+            return
+        if _in_finaliser(frame):
+            # An exception raised in a __del__ is printed and dropped by Python, and the
+            # stop would be lost: the same signal is sent again once the finaliser is
+            # done (it is short: a released handle, a closed file).
+            threading.Timer(FINALISER_RETRY, os.kill, (os.getpid(), signum)).start()
+            return
+        raised = True
+        raise Interrupted(signum)
 
     previous: dict[int, Any] = {}
-    for name in ("SIGTERM", "SIGHUP"):
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
         signum = getattr(signal, name, None)
         if signum is not None:
             previous[signum] = signal.signal(signum, handler)

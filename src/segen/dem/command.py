@@ -104,7 +104,9 @@ def main(args: argparse.Namespace) -> int:
     def stop(signum: int, frame: object) -> None:
         raise _Stopped(signum)
 
-    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    # SIGINT too, not as KeyboardInterrupt (segen.core.signals says why)
+    previous = {sig: signal.signal(sig, stop)
+                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
         res = run_dem(cfg, out, nprocs=args.np, quiet=args.quiet)
     except DemError as e:
@@ -136,7 +138,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 class _Stopped(BaseException):
-    """SIGTERM or SIGHUP during ``segen dem``: like Ctrl-C (a BaseException, so that no handler of
+    """SIGINT, SIGTERM or SIGHUP during ``segen dem`` (a BaseException, so that no handler of
     LAMMPS errors takes it), with its own exit status."""
 
     def __init__(self, signum: int) -> None:
