@@ -20,6 +20,7 @@ Standard library only; imported by the command line before anything heavy.
 
 from __future__ import annotations
 
+import _thread
 import os
 import signal
 import sys
@@ -36,8 +37,8 @@ __all__ = ["Interrupted", "stop_signals", "signal_name", "die_with_parent",
 WATCH_PERIOD: Final = 0.5
 #: Seconds a child has, once its parent is gone, to end cleanly before it is ended.
 STOP_GRACE: Final = 5.0
-#: Seconds after which a stop signal that arrived inside a ``__del__`` is sent again.
-FINALISER_RETRY: Final = 0.05
+#: Seconds after which a stop that Python dropped (raised in a finaliser) is sent again.
+DROPPED_STOP_RETRY: Final = 0.05
 
 
 class Interrupted(BaseException):
@@ -70,15 +71,6 @@ def signal_name(signum: int) -> str:
         return f"signal {signum}"
 
 
-def _in_finaliser(frame: Any) -> bool:
-    """Whether ``frame`` runs inside a ``__del__`` method (where exceptions are dropped)."""
-    while frame is not None:
-        if frame.f_code.co_name == "__del__":
-            return True
-        frame = frame.f_back
-    return False
-
-
 @contextmanager
 def stop_signals() -> Iterator[None]:
     """While in the block, SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted` (main thread).
@@ -88,37 +80,54 @@ def stop_signals() -> Iterator[None]:
     cleanup short. The previous handlers are restored at the end. Outside the main
     thread (where Python cannot install handlers) the block runs unchanged. SIGINT is
     caught here rather than left to :class:`KeyboardInterrupt`, whose exit status
-    CPython can override (the module docstring). A signal that lands inside a
-    ``__del__`` (llvmlite releases its objects there, while numba compiles or loads its
-    cache), where Python would print the exception and drop it, is sent again
-    :data:`FINALISER_RETRY` seconds later instead of being lost.
+    CPython can override (the module docstring). A stop that lands where Python prints
+    an exception and drops it (a ``__del__``, as llvmlite's while numba compiles or
+    loads its cache; a weakref or ctypes callback) reaches :data:`sys.unraisablehook`,
+    which this block replaces: the same signal is sent again
+    :data:`DROPPED_STOP_RETRY` seconds later, from a bare thread, and not after the
+    block has ended.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     raised = False
+    active = True
 
     def handler(signum: int, frame: Any) -> None:
         nonlocal raised
-        if raised:
+        if not raised:
+            raised = True
+            raise Interrupted(signum)
+
+    def resend(signum: int) -> None:  # in a bare thread: no lock of `threading` taken
+        time.sleep(DROPPED_STOP_RETRY)
+        if active:
+            os.kill(os.getpid(), signum)
+
+    previous_hook = sys.unraisablehook
+
+    def unraisable(info: Any) -> None:
+        nonlocal raised
+        if active and isinstance(info.exc_value, Interrupted):
+            # Python dropped the stop (raised in a __del__, a weakref or ctypes callback,
+            # where exceptions are printed and lost): the same signal is sent again
+            # once that code is done, to be raised where it can propagate.
+            raised = False
+            _thread.start_new_thread(resend, (info.exc_value.signum,))
             return
-        if _in_finaliser(frame):
-            # An exception raised in a __del__ is printed and dropped by Python, and the
-            # stop would be lost: the same signal is sent again once the finaliser is
-            # done (it is short: a released handle, a closed file).
-            threading.Timer(FINALISER_RETRY, os.kill, (os.getpid(), signum)).start()
-            return
-        raised = True
-        raise Interrupted(signum)
+        previous_hook(info)
 
     previous: dict[int, Any] = {}
     for name in ("SIGINT", "SIGTERM", "SIGHUP"):
         signum = getattr(signal, name, None)
         if signum is not None:
             previous[signum] = signal.signal(signum, handler)
+    sys.unraisablehook = unraisable
     try:
         yield
     finally:
+        active = False
+        sys.unraisablehook = previous_hook
         for signum, old in previous.items():
             signal.signal(signum, old)
 
