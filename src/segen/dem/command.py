@@ -101,19 +101,19 @@ def main(args: argparse.Namespace) -> int:
     if not args.quiet:
         log_to_stderr()
 
-    def stop(signum: int, frame: object) -> None:
-        raise _Stopped(signum)
+    from segen.core.signals import Interrupted, stop_signals
 
-    # SIGINT too, not as KeyboardInterrupt (segen.core.signals says why)
-    previous = {sig: signal.signal(sig, stop)
-                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    # The command line already turns the stop signals into Interrupted; the block is
+    # here for a caller that does not (segen.core.signals: once only, and not lost in
+    # a finaliser).
     try:
-        res = run_dem(cfg, out, nprocs=args.np, quiet=args.quiet)
+        with stop_signals():
+            res = run_dem(cfg, out, nprocs=args.np, quiet=args.quiet)
     except DemError as e:
         print(f"segen: DEM run failed: {e}", file=sys.stderr)
         return 1
-    except (KeyboardInterrupt, _Stopped) as e:
-        code = 128 + (e.signum if isinstance(e, _Stopped) else signal.SIGINT)
+    except (KeyboardInterrupt, Interrupted) as e:
+        code = e.exit_status if isinstance(e, Interrupted) else 128 + signal.SIGINT
         where = (f"at shear step {PROGRESS.step} of {PROGRESS.total}" if PROGRESS.total
                  else "before the shear")
         kept = (f"the last restart is at step {PROGRESS.restart_step}"
@@ -123,9 +123,6 @@ def main(args: argparse.Namespace) -> int:
         print(f"segen dem: interrupted {where}; {kept}: run the same command again to "
               "resume", file=sys.stderr)
         return code
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
     rel = (res.plate_pressure_mean - res.pressure) / res.pressure
     print(f"{out}: {numbers.n_small} small + {numbers.n_large} large grains, "
           f"{cfg.strain:g} strain units in {res.wall_time_s:.1f} s; plate pressure "
@@ -135,12 +132,3 @@ def main(args: argparse.Namespace) -> int:
         record_run(out, args.record)
         print(f"recorded: {args.record}")
     return 0
-
-
-class _Stopped(BaseException):
-    """SIGINT, SIGTERM or SIGHUP during ``segen dem`` (a BaseException, so that no handler of
-    LAMMPS errors takes it), with its own exit status."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
