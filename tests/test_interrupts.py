@@ -212,6 +212,15 @@ def test_a_study_reports_its_wall_time_and_every_phase(finished_study, capsys):
     assert phases[2].endswith("report.md")
 
 
+
+def _run_probe(folder: Path, source: str, *args: str) -> subprocess.CompletedProcess:
+    """Run ``source`` as ``python -m probe`` (the way the CLI runs: see stop_signals)."""
+    (folder / "probe.py").write_text(source)
+    env = _env(PYTHONPATH=os.pathsep.join([str(folder), _env()["PYTHONPATH"]]))
+    return subprocess.run([sys.executable, "-m", "probe", *args], env=env,
+                          capture_output=True, text=True, timeout=60)
+
+
 _PROBE = '''
 import ctypes, sys
 from segen.core.signals import Interrupted, stop_signals
@@ -236,10 +245,7 @@ def test_sigint_inside_code_run_by_pyrun_string_ends_with_status_130(tmp_path):
     # _Py_UnhandledKeyboardInterrupt, and `python -m` then ends itself by SIGINT at exit
     # (returncode -2) even though the interrupt was caught and 130 asked for: with
     # SIGINT as Interrupted the status is the one the command gives.
-    (tmp_path / "probe.py").write_text(_PROBE)
-    env = _env() | {"PYTHONPATH": os.pathsep.join([str(tmp_path), _env()["PYTHONPATH"]])}
-    r = subprocess.run([sys.executable, "-m", "probe"], env=env, capture_output=True,
-                       text=True, timeout=60)
+    r = _run_probe(tmp_path, _PROBE)
     assert "stopped by" in r.stderr, r.stderr
     assert r.returncode == 130, r.stderr  # not -2
 
@@ -283,9 +289,6 @@ with stop_signals():
 def test_a_stop_signal_inside_a_finaliser_is_not_lost(tmp_path, where):
     # Python prints and drops an exception raised in __del__ or a weakref callback; the
     # stop comes after it
-    (tmp_path / "probe_del.py").write_text(_FINALISER_PROBE)
-    env = _env() | {"PYTHONPATH": os.pathsep.join([str(tmp_path), _env()["PYTHONPATH"]])}
-    r = subprocess.run([sys.executable, "-m", "probe_del", where], env=env,
-                       capture_output=True, text=True, timeout=60)
+    r = _run_probe(tmp_path, _FINALISER_PROBE, where)
     assert "stopped by 15" in r.stderr and "Exception ignored" not in r.stderr, r.stderr
     assert r.returncode == 143, r.stderr
