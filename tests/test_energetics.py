@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import cached_run
-from segen.cell.energetics import energies, rate_vector, rates
+from segen.cell.energetics import energies, energy_change, rate_vector, rates
 from segen.cell.model import ShearCell
 from segen.cell.simulation import simulate
 from segen.cell.steady import steady_state
@@ -140,6 +140,26 @@ def test_rate_vector_matches_rates():
     r = rates(model, y)
     assert v[0] == r["Psi_gps"] and v[3] == r["Psi_mu"]
     assert energies(model, y).shape == (3,)
+
+
+def test_energies_and_their_changes_against_direct_sums():
+    model = ShearCell(paper_parameters(), 12)
+    N = model.n_cells
+    Y = np.array([state(model, s) for s in range(5)])
+    uh, phi = Y[:, 0::2], Y[:, 1::2]
+    zh = (np.arange(N) + 0.5) / N
+    k = 0.5 * froude(model.parameters) ** 2 / N
+    direct = np.stack([phi @ zh / N, k * np.sum(uh**2, axis=1), k * np.sum(phi * uh**2, axis=1)],
+                      axis=1)
+    np.testing.assert_allclose(energies(model, Y), direct, rtol=1e-14, atol=0)
+    np.testing.assert_array_equal(energies(model, Y[2]), energies(model, Y)[2])
+    # against one reference state and against one per row; exactly zero from itself
+    for Y0, ref in ((Y[0], direct - direct[0]), (Y[::-1], direct - direct[::-1])):
+        np.testing.assert_allclose(energy_change(model, Y, Y0), ref, rtol=0,
+                                   atol=1e-14 * np.abs(direct).max())
+    assert not energy_change(model, Y, Y).any()
+    with pytest.raises(ValueError, match="neither one state nor one per state"):
+        energy_change(model, Y, Y[:2])
 
 
 def test_short_run_identity_through_time():

@@ -85,17 +85,12 @@ def energies(model: ShearCell, y: FloatArray) -> FloatArray:
 
     ``E_gp = int phi zh dzh``, ``E_k = (Fr^2/2) int uh^2 dzh``,
     ``E_ks = (Fr^2/2) int phi uh^2 dzh`` (paper eqs. ``n_dgpe_dt``, ``n_dke_dt``;
-    mixture KE as in ``docs/model.md``, section 6).
+    mixture KE as in ``docs/model.md``, section 6). The change from the state at rest
+    with no small grains (``y0 = 0``, where every energy is zero) by
+    :func:`energy_change`.
     """
-    uh, phi = model.split(y)
-    N = model.n_cells
-    zh = model.grid.centres / model.depth
-    k = 0.5 * model.reference.froude ** 2 / N
-    return np.stack(
-        [np.sum(phi * zh, axis=-1) / N, k * np.sum(uh * uh, axis=-1),
-         k * np.sum(phi * uh * uh, axis=-1)],
-        axis=-1,
-    )
+    y = np.asarray(y, dtype=np.float64)
+    return energy_change(model, y, np.zeros(y.shape[-1]))
 
 
 def energy_change(model: ShearCell, y: FloatArray, y0: FloatArray) -> FloatArray:
@@ -103,19 +98,47 @@ def energy_change(model: ShearCell, y: FloatArray, y0: FloatArray) -> FloatArray
 
     Formed from the differences of the fields (``E_gp`` is linear in phi,
     ``uh^2 - uh0^2 = (uh - uh0)(uh + uh0)``), so a small change of a large energy
-    keeps its relative accuracy; the budget residuals use it.
+    keeps its relative accuracy; the budget residuals use it. ``y`` is one state (n,)
+    or states along the first axis (k, n); ``y0`` one state or one per row of ``y``.
+    Summed cell by cell in compiled code (:func:`_energy_change_kernel`): the array
+    expressions it replaced made a dozen temporaries the size of a run's record.
     """
-    uh, phi = model.split(y)
-    uh0, phi0 = model.split(np.asarray(y0))
-    dphi, duh, su = phi - phi0, uh - uh0, uh + uh0
-    N = model.n_cells
+    y = np.asarray(y, dtype=np.float64)
+    rows = y.reshape(-1, y.shape[-1])
+    rows0 = np.asarray(y0, dtype=np.float64).reshape(-1, y.shape[-1])
+    if rows0.shape[0] not in (1, rows.shape[0]):
+        raise ValueError(f"y0 {np.shape(y0)} is neither one state nor one per state of "
+                         f"y {y.shape}")
     zh = model.grid.centres / model.depth
-    k = 0.5 * model.reference.froude ** 2 / N
-    return np.stack(
-        [np.sum(dphi * zh, axis=-1) / N, k * np.sum(duh * su, axis=-1),
-         k * np.sum(dphi * uh * uh + phi0 * duh * su, axis=-1)],
-        axis=-1,
-    )
+    k = 0.5 * model.reference.froude ** 2 / model.n_cells
+    out = np.empty((rows.shape[0], 3))
+    _energy_change_kernel(rows, rows0, zh, k, out)
+    return out.reshape(y.shape[:-1] + (3,))
+
+
+@jit
+def _energy_change_kernel(y, y0, zh, k, out):
+    """The rows of :func:`energy_change` into ``out`` (rows, 3) [1].
+
+    Row r: ``dE_gp = sum_j (phi - phi0)_j zh_j / N``, ``dE_k = k sum_j (uh - uh0)_j
+    (uh + uh0)_j``, ``dE_ks = k sum_j [(phi - phi0) uh^2 + phi0 (uh - uh0)(uh + uh0)]_j``
+    with ``k = Fr^2 / (2 N)``; the state interleaves ``uh`` (even) and ``phi`` (odd).
+    ``y0`` has one row for all, or one per row of ``y``.
+    """
+    N = y.shape[1] // 2
+    for r in range(y.shape[0]):
+        r0 = r if y0.shape[0] > 1 else 0
+        gp = ke = ks = 0.0
+        for j in range(N):
+            uh, phi = y[r, 2 * j], y[r, 2 * j + 1]
+            uh0, phi0 = y0[r0, 2 * j], y0[r0, 2 * j + 1]
+            dphi, duh, su = phi - phi0, uh - uh0, uh + uh0
+            gp += dphi * zh[j]
+            ke += duh * su
+            ks += dphi * uh * uh + phi0 * duh * su
+        out[r, 0] = gp / N
+        out[r, 1] = k * ke
+        out[r, 2] = k * ks
 
 
 def rate_vector(model: ShearCell, y: FloatArray) -> FloatArray:
