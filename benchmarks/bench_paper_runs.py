@@ -35,8 +35,13 @@ at its steady criterion (``steady_tol`` 1e-9) or at the baseline's end time, whi
 comes first. Its **floor** is its own count of kernel calls (right-hand sides, solves,
 Jacobians, LU factorisations, budget-term evaluations, steps, rescalings of the
 difference arrays; :func:`segen_counts`)
-times the cost of each of its compiled kernels called in isolation at 200 cells
-(:func:`kernel_costs`): what the run would cost with no overhead around the kernels.
+times the cost of each of its compiled kernels called in isolation at the run's grid
+(:func:`kernel_timer`): what the run would cost with no overhead around the kernels.
+The costs are measured again right before each timed segen repeat, and a run's floor
+takes the median of its measurements, as its time takes the median of its repeats:
+measured once at the start, the floor of a run timed minutes later carried the
+machine's drift between the two (the same bench gave 1.59 and 2.13 for the median
+ratio, back to back).
 
 All are checked against the semi-analytic steady state
 (:func:`segen.cell.steady.steady_state`): ``|E_gp - E_gp exact|`` must be below 1e-4.
@@ -66,6 +71,7 @@ import subprocess
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -432,14 +438,25 @@ def segen_counts(summ: dict[str, Any], ds: Any, rescales: int) -> dict[str, int]
 
 def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
                  repeat: int = 7) -> tuple[dict[str, float], str]:
-    """CPU seconds of one call of each kernel of :data:`KERNELS`, and the state used.
+    """CPU seconds of one call of each kernel of :data:`KERNELS`, and the state used
+    (:func:`kernel_timer`, measured once)."""
+    measure, where = kernel_timer(N, rtol, atol)
+    return measure(calls, repeat), where
 
-    Each kernel is called ``calls`` times in a compiled loop (so no Python call is
-    counted) at one state of mu0 = 0.8, R = 2.5: the output one third of the way
-    through a run, and a few BDF steps (the tests' reference BDF, tests/bdf_reference.py,
-    step for step the engine's) from there for the
-    Jacobian, the difference array, the order and c = h/alpha; best of ``repeat``.
-    The kernels are segen's own compiled functions, imported, not copied.
+
+def kernel_timer(N: int, rtol: float,
+                 atol: float) -> tuple[Callable[..., dict[str, float]], str]:
+    """A function that times each kernel of :data:`KERNELS` now, and the state used.
+
+    ``measure(calls=2000, repeat=7)`` calls each kernel ``calls`` times in a compiled
+    loop (so no Python call is counted) at one state of mu0 = 0.8, R = 2.5: the output
+    one third of the way through a run, and a few BDF steps (the tests' reference BDF,
+    tests/bdf_reference.py, step for step the engine's) from there for the Jacobian,
+    the difference array, the order and c = h/alpha; it returns the CPU seconds of one
+    call, best of ``repeat``. The kernels are segen's own compiled functions, imported,
+    not copied; they are compiled here, so that every measurement is of compiled code.
+    The benchmark measures them again beside every timed segen run: the speed of a
+    shared machine drifts by more than the floor's margin within minutes.
     """
     from numba import njit
 
@@ -534,18 +551,23 @@ def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
         "step": lambda m: loop_step(D, Dq, order, atol, rtol, v, m),
         "rescale": lambda m: loop_rescale(D, Dq, order, v, m),
     }
-    costs = {}
-    for name, run in runs.items():
+    for run in runs.values():
         run(1)  # compile
-        best = math.inf
-        for _ in range(repeat):
-            t0 = time.process_time()
-            run(calls)
-            best = min(best, time.process_time() - t0)
-        costs[name] = best / calls
+
+    def measure(calls: int = 2000, repeat: int = 7) -> dict[str, float]:
+        costs = {}
+        for name, run in runs.items():
+            best = math.inf
+            for _ in range(repeat):
+                t0 = time.process_time()
+                run(calls)
+                best = min(best, time.process_time() - t0)
+            costs[name] = best / calls
+        return costs
+
     where = (f"mu0 = 0.8, R = 2.5, th = {bdf.t:.3g} (output {i} of {ds.sizes['time']}, then "
              f"12 steps), order {order}, c = h/alpha = {c:.3g}")
-    return costs, where
+    return measure, where
 
 
 def floor_of(counts: dict[str, int], costs: dict[str, float]) -> float:
@@ -744,7 +766,7 @@ def main(argv: list[str] | None = None) -> int:
         worker.solve_whole(0.8, 2.5, N, rtol, atol, 1e-3, args.cvode_setting)
     if not args.no_scipy_numba:
         solve_scipy_numba(0.8, 2.5, N, rtol, atol, 1e-3)
-    costs, where = kernel_costs(N, rtol, atol)
+    measure_kernels, where = kernel_timer(N, rtol, atol)
 
     print(f"{len(runs)} paper runs, {N} cells, rtol = {rtol:g}, atol = {atol:g}, graded start "
           f"at rest, to th = {t_end:g} (or 20 T_relax); median of {args.repeat}, each repeat "
@@ -773,9 +795,6 @@ def main(argv: list[str] | None = None) -> int:
           "calls times their cost (below)")
     print(f"checks: compiled right-hand side = numpy baseline to {d_rhs:.1e} (relative); "
           f"analytic Jacobian = central differences to {d_jac:.1e} (bound 1e-5)")
-    print(f"segen's kernels at 200 cells, {where}; best of 7 x 2000 calls in a compiled loop:")
-    for name, desc in KERNELS.items():
-        print(f"  {name:>10} {costs[name] * 1e6:6.2f} us  {desc}")
 
     cols = ["baseline", "scipy+nb", "CVODE", "CVODE-w"]
     shown = [c for c in cols if c in solvers]
@@ -788,17 +807,21 @@ def main(argv: list[str] | None = None) -> int:
     total: dict[str, float] = {c: 0.0 for c in solvers + ["floor"]}
     worst: dict[str, float] = {c: 0.0 for c in solvers}
     detail = []
+    all_costs: list[dict[str, float]] = []  # the kernels' costs of each run's floor
     for mu0, R in runs:
         exact = steady_state(paper_parameters(mu0, R)).E_gp
         t_run = baseline_end(mu0, R, t_end)
         times: dict[str, list[float]] = {c: [] for c in solvers}
         last: dict[str, Any] = {}
+        run_costs: list[dict[str, float]] = []
         for rep in range(args.repeat):
             r = rep % len(solvers)
             for solver in solvers[r:] + solvers[:r]:
                 if solver == "baseline":
                     w, last[solver] = solve_baseline(mu0, R, N, rtol, atol, t_end)
                 elif solver == "segen":
+                    # the kernels' costs now, beside the run that the floor prices
+                    run_costs.append(measure_kernels())
                     w, summ, ds = segen_run(mu0, R, N, rtol, atol, t_run)
                     last[solver] = (summ, ds)
                 elif solver == "scipy+nb":
@@ -819,6 +842,8 @@ def main(argv: list[str] | None = None) -> int:
         summ, ds = last["segen"]
         counts = segen_counts(summ, ds, segen_rescales(mu0, R, N, rtol, atol, t_run,
                                                        int(summ["n_steps"])))
+        costs = {k: statistics.median(c[k] for c in run_costs) for k in KERNELS}
+        all_costs.append(costs)
         med["floor"] = floor_of(counts, costs)
         err = {"baseline": abs(baseline_egp(last["baseline"].y[:, -1]) - exact),
                "segen": abs(summ["E_gp"] - exact)}
@@ -844,6 +869,14 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
         detail.append((mu0, R, summ, counts, last.get("CVODE"), err,
                        last["baseline"].nfev, last.get("CVODE-w"), ds))
+
+    print(f"\nsegen's kernels at {N} cells, {where}; best of 7 x 2000 calls in a compiled "
+          f"loop, measured before each of a run's {args.repeat} segen repeats; a run's floor "
+          "takes the median of its measurements; here the median (and range) over the runs:")
+    for name, desc in KERNELS.items():
+        v = [c[name] * 1e6 for c in all_costs]
+        print(f"  {name:>10} {statistics.median(v):6.2f} us ({min(v):6.2f} - {max(v):6.2f})  "
+              f"{desc}")
 
     print(f"\n{'':>10} {'segen':-^44} {'CVODE':-^37} {'|E_gp - exact|':-^38}")
     cv_cols = f" {'steps':>6} {'nfev':>6} {'njev':>5} {'nlu':>5} {'ncfn':>5} {'netf':>5}"
