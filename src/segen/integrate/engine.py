@@ -366,10 +366,19 @@ def change_D(D: FloatArray, order: int, factor: float) -> None:
 
 @jit
 def _update_D(D: FloatArray, d: FloatArray, order: int) -> None:
-    D[order + 2] = d - D[order + 1]
-    D[order + 1] = d
+    """scipy's update of the difference array after a step with correction ``d``.
+
+    ``D[order + 2] = d - D[order + 1]``, ``D[order + 1] = d``, then
+    ``D[i] += D[i + 1]`` for i = order .. 0: element by element, the same operations
+    without a temporary row.
+    """
+    n = D.shape[1]
+    for c in range(n):
+        D[order + 2, c] = d[c] - D[order + 1, c]
+        D[order + 1, c] = d[c]
     for i in range(order, -1, -1):
-        D[i] += D[i + 1]
+        for c in range(n):
+            D[i, c] += D[i + 1, c]
 
 
 @jit
@@ -448,18 +457,21 @@ def _newton(args, s, c, ws, sc, cnt):
         if not finite:
             break
         band_solve_into(ws.LU, ws.piv, dy, kl, ku)
+        # The norm of the increment and the update in one pass. scipy updates only
+        # after the divergence test below; an iterate that fails it is never used
+        # (the step is retried from its prediction: y and d are set anew above), so
+        # updating first changes nothing.
         sq = 0.0
         for i in range(n):
             v = dy[i] * inv_scale[i]
             sq += v * v
+            y[i] += dy[i]
+            d[i] += dy[i]
         dy_norm = np.sqrt(sq / n)
         rate = dy_norm / dy_norm_old if dy_norm_old > 0 else -1.0
         if rate >= 0:
             if rate >= 1 or rate ** (NEWTON_MAXITER - k) / (1 - rate) * dy_norm > tol:
                 break
-        for i in range(n):
-            y[i] += dy[i]
-            d[i] += dy[i]
         if dy_norm == 0 or (rate >= 0 and rate / (1 - rate) * dy_norm < tol):
             converged = True
             break
