@@ -436,14 +436,6 @@ def segen_counts(summ: dict[str, Any], ds: Any, rescales: int) -> dict[str, int]
                 step=int(summ["n_steps"]), rescale=int(rescales))
 
 
-def kernel_costs(N: int, rtol: float, atol: float, calls: int = 2000,
-                 repeat: int = 7) -> tuple[dict[str, float], str]:
-    """CPU seconds of one call of each kernel of :data:`KERNELS`, and the state used
-    (:func:`kernel_timer`, measured once)."""
-    measure, where = kernel_timer(N, rtol, atol)
-    return measure(calls, repeat), where
-
-
 def kernel_timer(N: int, rtol: float,
                  atol: float) -> tuple[Callable[..., dict[str, float]], str]:
     """A function that times each kernel of :data:`KERNELS` now, and the state used.
