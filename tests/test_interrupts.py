@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from segen.core.signals import STOP_GRACE
 from test_faults import _alive, _children, _env, _temporaries, _wait_for, needs_proc
 
 WAIT = 240.0  # a shared machine: generous limits for what must happen
@@ -283,6 +284,36 @@ with stop_signals():
         print("stopped by", e.signum, file=sys.stderr)
         sys.exit(e.exit_status)
 '''
+
+
+_CHILD_PROBE = '''
+import os, signal, sys, time
+from segen.core.signals import STOP_GRACE, child_signals
+
+
+class Handle:
+    def __del__(self):  # the stop lands in a finaliser: its SystemExit is dropped
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.2)
+
+
+child_signals()
+start = time.monotonic()
+Handle()
+while time.monotonic() - start < 4 * STOP_GRACE:
+    time.sleep(0.01)
+print("not stopped", file=sys.stderr)
+'''
+
+
+def test_a_figure_process_whose_stop_is_lost_still_ends(tmp_path):
+    # a figure process's SystemExit dropped in a finaliser (or its exit stuck on a lock)
+    # kept it alive, and its parent waits for it: it ends STOP_GRACE seconds after the stop
+    start = time.monotonic()
+    r = _run_probe(tmp_path, _CHILD_PROBE)
+    elapsed = time.monotonic() - start
+    assert "not stopped" not in r.stderr and r.returncode == 143, r.stderr
+    assert STOP_GRACE <= elapsed < 3 * STOP_GRACE, elapsed
 
 
 @pytest.mark.parametrize("where", ["del", "weakref"])

@@ -35,7 +35,8 @@ __all__ = ["Interrupted", "stop_signals", "signal_name", "die_with_parent",
 
 #: How often the watchdog of :func:`die_with_parent` looks at the parent [s].
 WATCH_PERIOD: Final = 0.5
-#: Seconds a child has, once its parent is gone, to end cleanly before it is ended.
+#: Seconds a child has, once stopped or once its parent is gone, to end cleanly before
+#: it is ended.
 STOP_GRACE: Final = 5.0
 #: Seconds after which a stop that Python dropped (raised in a finaliser) is sent again.
 DROPPED_STOP_RETRY: Final = 0.05
@@ -137,10 +138,20 @@ def child_signals() -> None:
 
     SIGINT is ignored (Ctrl-C reaches the whole process group; the parent decides and
     stops its children); SIGTERM and SIGHUP end the child through :class:`SystemExit`,
-    so that its temporary files are removed on the way out.
+    so that its temporary files are removed on the way out. A child still alive
+    :data:`STOP_GRACE` seconds later ends outright (``os._exit``, from a bare thread):
+    the exit can be lost (a :class:`SystemExit` raised in a finaliser is printed and
+    dropped) or stuck (an idle pool worker was seen waiting forever for the task queue's
+    lock, left taken by the other worker as it ended), and the parent waits for its
+    children.
     """
+    def end_if_stuck(status: int) -> None:  # in a bare thread: no lock of `threading`
+        time.sleep(STOP_GRACE)
+        os._exit(status)
+
     def leave(signum: int, frame: Any) -> None:
         signal.signal(signum, signal.SIG_IGN)  # once: the cleanup is not cut short
+        _thread.start_new_thread(end_if_stuck, (128 + signum,))
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
